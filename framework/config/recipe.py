@@ -1,0 +1,56 @@
+"""Recipes: YAML files under ``recipes/`` validated into a typed :class:`Recipe`.
+
+Sections: ``env`` (sim scene), ``dataset`` (collection), ``policy`` and ``train``
+(fitting), ``safety`` (the sampler's safety plugins). Each section's dataclass lives in
+its own module of this package.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from barrierflow.config.base import ConfigError, apply_overrides, from_dict
+from barrierflow.config.safety import SafetyConfig
+
+RECIPES_DIR = Path(__file__).resolve().parents[2] / "recipes"
+
+
+@dataclass
+class Recipe:
+    """A whole recipe. Sections other than ``name`` are optional mappings until their owner
+    module types them; unknown top-level keys fail."""
+
+    name: str
+    description: str = ""
+    env: dict[str, Any] = field(default_factory=dict)
+    dataset: dict[str, Any] = field(default_factory=dict)
+    policy: dict[str, Any] = field(default_factory=dict)
+    train: dict[str, Any] = field(default_factory=dict)
+    eval: dict[str, Any] = field(default_factory=dict)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+
+
+def recipe_path(name_or_path: str | Path) -> Path:
+    """A recipe file: an existing path, or the name of a YAML file in ``recipes/``."""
+    p = Path(name_or_path)
+    if p.is_file():
+        return p
+    candidate = RECIPES_DIR / f"{name_or_path}.yaml"
+    if candidate.is_file():
+        return candidate
+    known = sorted(f.stem for f in RECIPES_DIR.glob("*.yaml")) if RECIPES_DIR.is_dir() else []
+    raise ConfigError(f"recipe {str(name_or_path)!r}: no such file or recipe; known recipes: {known}")
+
+
+def load_recipe(name_or_path: str | Path, overrides: list[str] | None = None) -> Recipe:
+    """Load and validate a recipe, applying ``key=value`` overrides first."""
+    path = recipe_path(name_or_path)
+    data = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"recipe {str(path)!r}: expected a mapping at the top level")
+    data = apply_overrides(data, overrides or [])
+    return from_dict(Recipe, data)
