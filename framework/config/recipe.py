@@ -12,9 +12,9 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-
 from barrierflow.config.base import ConfigError, apply_overrides, from_dict
 from barrierflow.config.safety import SafetyConfig
+from barrierflow.config.train import PolicyConfig, TrainConfig
 
 RECIPES_DIR = Path(__file__).resolve().parents[2] / "recipes"
 
@@ -28,8 +28,8 @@ class Recipe:
     description: str = ""
     env: dict[str, Any] = field(default_factory=dict)
     dataset: dict[str, Any] = field(default_factory=dict)
-    policy: dict[str, Any] = field(default_factory=dict)
-    train: dict[str, Any] = field(default_factory=dict)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
     eval: dict[str, Any] = field(default_factory=dict)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
 
