@@ -1,0 +1,22 @@
+"""Entry point run in each spawned DDP process (must be importable by the children)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import torch
+from barrierflow.training import Trainer
+from safetensors.torch import save_file
+from tiny import DictData, Regressor
+
+
+def train(out: str, steps: int, batch_size: int) -> None:
+    """Train the deterministic regressor; each rank saves its final parameters."""
+    torch.manual_seed(0)
+    module = Regressor(noisy=False)
+    trainer = Trainer(max_steps=steps, out_dir=out, batch_size=batch_size, checkpoint_every=2)
+    trainer.fit(module, DictData())
+    rank = os.environ.get("RANK", "0")
+    params = {k: v.detach().clone() for k, v in module.state_dict().items()}
+    save_file(params, str(Path(out) / f"params_rank{rank}.safetensors"))

@@ -1,0 +1,147 @@
+"""Trainer: bit-exact resume, atomic checkpoints, accumulation, precision, callbacks."""
+
+from __future__ import annotations
+
+import json
+import random
+
+import numpy as np
+import pytest
+import torch
+from barrierflow.training import Callback, Trainer
+from barrierflow.training import checkpoint as ckpt
+from safetensors.torch import load_file
+from tiny import DictData, Regressor
+
+
+class Crash(Callback):
+    """Raise after step ``k`` (its checkpoint is already on disk) to simulate a kill."""
+
+    def __init__(self, k: int) -> None:
+        self.k = k
+
+    def on_train_batch_end(self, trainer, module, outputs, step) -> None:
+        # exercise Python/NumPy RNG too: they are part of the restored state
+        outputs["py"] = random.random() + float(np.random.rand())
+        if step == self.k:
+            raise KeyboardInterrupt("simulated kill")
+
+
+def _trainer(tmp_path, **kw) -> Trainer:
+    base = dict(max_steps=12, out_dir=tmp_path, batch_size=8, checkpoint_every=4, seed=3)
+    return Trainer(**{**base, **kw})
+
+
+def _run(tmp_path, resume=False, crash=None, **kw):
+    torch.manual_seed(0)
+    module = Regressor(dropout=0.2)
+    trainer = _trainer(tmp_path, callbacks=[Crash(crash or 10**9)], **kw)
+    try:
+        trainer.fit(module, DictData(), resume=resume)
+    except KeyboardInterrupt:
+        pass
+    return trainer, module
+
+
+def test_resume_is_bit_identical(tmp_path):
+    full, full_module = _run(tmp_path / "a")
+    _run(tmp_path / "b", crash=6)  # killed after step 6; last checkpoint is step 4
+    assert [p.name for p in ckpt.list_checkpoints(tmp_path / "b" / "checkpoints")] == [
+        "step_000004"
+    ]
+    resumed, resumed_module = _run(tmp_path / "b", resume=True)
+    assert resumed.history[0]["step"] == 5
+    want = {h["step"]: (h["loss"], h["py"], h["lr"]) for h in full.history}
+    for h in resumed.history:
+        assert (h["loss"], h["py"], h["lr"]) == want[h["step"]]  # exact, not approx
+    for (k, a), b in zip(full_module.state_dict().items(), resumed_module.state_dict().values(),
+                         strict=True):
+        assert torch.equal(a, b), k
+
+
+def test_checkpoint_layout_is_safetensors_and_json(tmp_path):
+    _run(tmp_path, max_steps=4)
+    path = ckpt.latest_checkpoint(tmp_path)
+    assert sorted(p.name for p in path.iterdir()) == [
+        "model.safetensors", "optimizer.safetensors", "rng.safetensors", "state.json"
+    ]
+    state = json.loads((path / "state.json").read_text())
+    assert state["step"] == 4 and state["scheduler"]["last_epoch"] == 4
+    opt = load_file(str(path / "optimizer.safetensors"))
+    assert any(k.endswith("exp_avg_sq") for k in opt)
+    assert "rank0.torch" in load_file(str(path / "rng.safetensors"))
+
+
+def test_failed_save_leaves_no_partial_checkpoint(tmp_path, monkeypatch):
+    import barrierflow.training.checkpoint as mod
+
+    calls = {"n": 0}
+    real = mod.save_file
+
+    def flaky(tensors, filename):
+        calls["n"] += 1
+        if "optimizer" in filename:
+            raise OSError("disk full")
+        real(tensors, filename)
+
+    monkeypatch.setattr(mod, "save_file", flaky)
+    with pytest.raises(OSError, match="disk full"):
+        _run(tmp_path, max_steps=4)
+    root = tmp_path / "checkpoints"
+    assert calls["n"] >= 2
+    assert list(root.iterdir()) == []  # neither step_000004 nor a .tmp-* directory
+    assert ckpt.latest_checkpoint(tmp_path) is None
+
+
+def test_accumulation_matches_large_batch(tmp_path):
+    torch.manual_seed(0)
+    a = Regressor(noisy=False)
+    b = Regressor(noisy=False)
+    b.load_state_dict(a.state_dict())
+    Trainer(max_steps=5, batch_size=16, seed=1).fit(a, DictData())
+    # batch order: one 16-batch == two consecutive 8-batches of the same permutation
+    t = Trainer(max_steps=5, batch_size=8, accumulate=2, seed=1)
+    t._loader = _paired_loader(t)
+    t.fit(b, DictData())
+    for x, y in zip(a.parameters(), b.parameters(), strict=True):
+        torch.testing.assert_close(x, y, rtol=1e-5, atol=1e-6)
+
+
+def _paired_loader(t: Trainer):
+    from barrierflow.training.data import ResumableBatchSampler
+    from torch.utils.data import DataLoader
+
+    def loader(data, start):
+        big = ResumableBatchSampler(len(data), 16, t.seed)
+        halves = (half for b in big for half in (b[:8], b[8:]))
+        return DataLoader(data, batch_sampler=list(itertools_islice(halves, 10)))
+
+    return loader
+
+
+def itertools_islice(it, n):
+    import itertools
+
+    return itertools.islice(it, n)
+
+
+def test_bf16_and_clipping_train(tmp_path):
+    torch.manual_seed(0)
+    m = Regressor(noisy=False)
+    t = Trainer(max_steps=30, batch_size=16, precision="bf16", grad_clip=0.5)
+    out = t.fit(m, DictData())
+    assert all(h["grad_norm"] >= 0 for h in t.history)
+    assert out["final_loss"] < t.history[0]["loss"]
+
+
+def test_validation_does_not_perturb_training(tmp_path):
+    torch.manual_seed(0)
+    a = Regressor()
+    torch.manual_seed(0)
+    b = Regressor()
+    ta = Trainer(max_steps=6, batch_size=8)
+    ta.fit(a, DictData())
+    tb = Trainer(max_steps=6, batch_size=8, val_every=2, val_batches=2)
+    tb.fit(b, DictData(), val_data=DictData(16, seed=1))
+    assert [h["loss"] for h in ta.history] == [h["loss"] for h in tb.history]
+    assert [v["step"] for v in tb.val_history] == [2, 4, 6]
