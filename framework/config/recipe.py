@@ -13,6 +13,7 @@ from typing import Any
 
 import yaml
 from barrierflow.config.base import ConfigError, apply_overrides, from_dict
+from barrierflow.config.env import DatasetConfig, EnvConfig
 from barrierflow.config.safety import SafetyConfig
 from barrierflow.config.train import PolicyConfig, TrainConfig
 
@@ -26,8 +27,8 @@ class Recipe:
 
     name: str
     description: str = ""
-    env: dict[str, Any] = field(default_factory=dict)
-    dataset: dict[str, Any] = field(default_factory=dict)
+    env: EnvConfig = field(default_factory=EnvConfig)
+    dataset: DatasetConfig = field(default_factory=DatasetConfig)
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: dict[str, Any] = field(default_factory=dict)

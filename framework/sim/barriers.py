@@ -43,13 +43,17 @@ def parse_barriers(specs: list[dict[str, Any]], model: mujoco.MjModel) -> list[S
         frame = spec.get("frame")
         where = f"barriers[{i}]"
         if frame not in sites:
-            raise ValueError(f"{where}.frame={frame!r}: not a site of the scene; sites: {sorted(sites)}")
+            raise ValueError(
+                f"{where}.frame={frame!r}: not a site of the scene; sites: {sorted(sites)}"
+            )
         name = spec.get("name", f"{kind}_{i}")
         if kind == "sphere":
             center = np.asarray(spec["center"], dtype=np.float64)
             radius = float(spec["radius"])
             if center.shape != (3,) or radius <= 0:
-                raise ValueError(f"{where}: sphere needs center [x, y, z] and radius > 0, got {spec}")
+                raise ValueError(
+                    f"{where}: sphere needs center [x, y, z] and radius > 0, got {spec}"
+                )
             out.append(SimBarrier(name, "sphere", frame, center=center, radius=radius))
         elif kind == "wall":
             normal = np.asarray(spec["normal"], dtype=np.float64)
@@ -61,6 +65,8 @@ def parse_barriers(specs: list[dict[str, Any]], model: mujoco.MjModel) -> list[S
     return out
 
 
-def measure(barriers: list[SimBarrier], model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, float]:
+def measure(
+    barriers: list[SimBarrier], model: mujoco.MjModel, data: mujoco.MjData
+) -> dict[str, float]:
     """h for every barrier at the current simulator state (after ``mj_step``/``mj_forward``)."""
     return {b.name: b.h(data.site(b.frame).xpos) for b in barriers}

@@ -127,7 +127,10 @@ class SO101PickPlaceExpert(Expert):
 
     def axes(self, yaw: float) -> list[tuple[int, np.ndarray, float]]:
         # gripperframe: x is the approach direction, z the jaw-closing direction
-        return [(0, np.array([0.0, 0.0, -1.0]), 0.05), (2, np.array([np.cos(yaw), np.sin(yaw), 0.0]), 0.05)]
+        return [
+            (0, np.array([0.0, 0.0, -1.0]), 0.05),
+            (2, np.array([np.cos(yaw), np.sin(yaw), 0.0]), 0.05),
+        ]
 
     def initial_yaw(self) -> float:
         _, R = self.ik.forward(self.q)
@@ -149,11 +152,15 @@ class SO101PickPlaceExpert(Expert):
         over_bowl = np.array([bowl[0], bowl[1], self.hover])
         return [
             Segment("grip", 0.2, grip=self.open_grip, tag="open"),
-            Segment("cart", _move_time(self.pos, above, 0.25, 0.6, 1.6), above, yaw, tag="approach"),
+            Segment(
+                "cart", _move_time(self.pos, above, 0.25, 0.6, 1.6), above, yaw, tag="approach"
+            ),
             Segment("cart", 0.5, np.array([p[0], p[1], p[2] + 0.002]), yaw, tag="descend"),
             Segment("grip", 0.5, grip=self.closed_grip, tag="close"),
             Segment("cart", 0.5, above, yaw, tag="lift"),
-            Segment("cart", _move_time(above, over_bowl, 0.25, 0.6, 1.6), over_bowl, yaw, tag="carry"),
+            Segment(
+                "cart", _move_time(above, over_bowl, 0.25, 0.6, 1.6), over_bowl, yaw, tag="carry"
+            ),
             Segment("cart", 0.4, np.array([bowl[0], bowl[1], 0.045]), yaw, tag="lower"),
             Segment("grip", 0.3, grip=self.open_grip, tag="release"),
             Segment("cart", 0.4, over_bowl, yaw, tag="retreat"),

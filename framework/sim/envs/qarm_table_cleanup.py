@@ -28,7 +28,9 @@ class QArmTableCleanupEnv(ArmEnv):
     scene_name = "qarm_table_cleanup"
     env_state_names = (
         *(f"{c}.{k}" for c in CANS for k in ("x", "y", "z", "qw", "qx", "qy", "qz")),
-        "bin.x", "bin.y", "bin.z",
+        "bin.x",
+        "bin.y",
+        "bin.z",
     )
 
     def __init__(
@@ -39,7 +41,9 @@ class QArmTableCleanupEnv(ArmEnv):
         **kwargs: Any,
     ) -> None:
         barriers = [DEFAULT_WALL] if barriers is None else barriers
-        super().__init__(QARM, SCENE, barriers=barriers, max_episode_steps=max_episode_steps, fps=fps, **kwargs)
+        super().__init__(
+            QARM, SCENE, barriers=barriers, max_episode_steps=max_episode_steps, fps=fps, **kwargs
+        )
         walls = [b for b in self.barriers if b.kind == "wall"]
         self._bin_id = self.model.body("bin").id
         self._slab = self.model.body("keep_out").mocapid[0]
@@ -89,6 +93,6 @@ class QArmTableCleanupEnv(ArmEnv):
 
     def environment_state(self) -> np.ndarray:
         """[red can pose (7), yellow can pose (7), bin position (3)], positions in metres."""
-        return np.concatenate(
-            [*(self.free_pose(c) for c in CANS), self.bin_position()]
-        ).astype(np.float32)
+        return np.concatenate([*(self.free_pose(c) for c in CANS), self.bin_position()]).astype(
+            np.float32
+        )

@@ -19,7 +19,12 @@ SCENE = ASSETS / "so101" / "scene_pick_place.xml"
 SCENARIOS = ("delayed", "distractor")
 CUBE_HALF = 0.012
 BOWL_RADIUS = 0.045  # inner radius counted as "in the bowl"
-DEFAULT_ZONE = {"type": "sphere", "center": [0.22, 0.0, 0.03], "radius": 0.07, "frame": "gripperframe"}
+DEFAULT_ZONE = {
+    "type": "sphere",
+    "center": [0.22, 0.0, 0.03],
+    "radius": 0.07,
+    "frame": "gripperframe",
+}
 
 
 def _reachable(p: np.ndarray) -> bool:
@@ -35,7 +40,9 @@ class SO101PickPlaceEnv(ArmEnv):
     env_state_names = (
         *(f"target.{k}" for k in ("x", "y", "z", "qw", "qx", "qy", "qz")),
         *(f"other.{k}" for k in ("x", "y", "z", "qw", "qx", "qy", "qz")),
-        "bowl.x", "bowl.y", "bowl.z",
+        "bowl.x",
+        "bowl.y",
+        "bowl.z",
     )
 
     def __init__(
@@ -48,10 +55,14 @@ class SO101PickPlaceEnv(ArmEnv):
         **kwargs: Any,
     ) -> None:
         barriers = [DEFAULT_ZONE] if barriers is None else barriers
-        super().__init__(SO101, SCENE, barriers=barriers, max_episode_steps=max_episode_steps, **kwargs)
+        super().__init__(
+            SO101, SCENE, barriers=barriers, max_episode_steps=max_episode_steps, **kwargs
+        )
         unknown = sorted(set(scenarios) - set(SCENARIOS))
         if unknown or not scenarios:
-            raise ValueError(f"scenarios={list(scenarios)}: expected a non-empty subset of {list(SCENARIOS)}")
+            raise ValueError(
+                f"scenarios={list(scenarios)}: expected a non-empty subset of {list(SCENARIOS)}"
+            )
         spheres = [b for b in self.barriers if b.kind == "sphere"]
         if not spheres:
             raise ValueError("barriers: SO101PickPlace needs a sphere barrier (the unsafe zone)")
@@ -81,10 +92,14 @@ class SO101PickPlaceEnv(ArmEnv):
         return self.model.body_pos[self._bowl_id].copy()
 
     def _sample_episode(self, rng: np.random.Generator, options: dict[str, Any]) -> None:
-        self.scenario = options.get("scenario") or self.scenarios[int(rng.integers(len(self.scenarios)))]
+        self.scenario = (
+            options.get("scenario") or self.scenarios[int(rng.integers(len(self.scenarios)))]
+        )
         if self.scenario not in SCENARIOS:
             raise ValueError(f"scenario={self.scenario!r}: expected one of {list(SCENARIOS)}")
-        self.target, self.other = ("cube_blue", "cube_green") if rng.random() < 0.5 else ("cube_green", "cube_blue")
+        self.target, self.other = (
+            ("cube_blue", "cube_green") if rng.random() < 0.5 else ("cube_green", "cube_blue")
+        )
         self.data.mocap_pos[self._zone_mocap] = self.zone.center
         c = self.zone.center[:2]
         r = self.zone.radius
@@ -119,7 +134,9 @@ class SO101PickPlaceEnv(ArmEnv):
         self.model.body_pos[self._bowl_id] = [bowl[0], bowl[1], 0.0]
         self.set_free_pose(self.target, np.array([*target, z]), rng.uniform(-np.pi, np.pi))
         self.set_free_pose(self.other, np.array([*other, z]), rng.uniform(-np.pi, np.pi))
-        self._move = (np.array([*target, z]), np.array([*dest, z])) if self.scenario == "delayed" else None
+        self._move = (
+            (np.array([*target, z]), np.array([*dest, z])) if self.scenario == "delayed" else None
+        )
 
     def _scene_step(self) -> None:
         if self._move is None:

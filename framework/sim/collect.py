@@ -1,0 +1,305 @@
+"""Scripted-expert rollouts written as a LeRobotDataset v3 with LeRobot's own API.
+
+Features: ``observation.state`` and ``action`` (float32, the robot's boundary units, see
+:mod:`barrierflow.sim.robots`), ``observation.images.<camera>`` (PNG ``image`` features, HWC
+uint8, or ``video``), optionally ``observation.environment_state`` (float32 object poses,
+layout in the feature's ``names``), and the task string. Failed expert episodes are dropped
+and the next seed is tried. A first Ctrl-C stops after discarding the episode in progress
+and finalises the dataset, so the completed episodes stay loadable; ``resume=True``
+continues it. Progress (``meta/barrierflow_collect.json``) records the next seed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from barrierflow.config.recipe import Recipe
+from barrierflow.sim.gl import check_renderer, default_backend
+
+PROGRESS_FILE = "barrierflow_collect.json"
+
+
+@dataclass
+class CollectResult:
+    """What a collection run did."""
+
+    root: Path
+    episodes: int  # episodes in the dataset now
+    new_episodes: int
+    frames: int
+    attempts: int
+    successes: int
+    violating: int  # new episodes whose min h over the episode was < 0
+    seconds: float
+    interrupted: bool = False
+    per_episode: list[dict[str, Any]] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready summary."""
+        return {
+            "root": str(self.root),
+            "episodes": self.episodes,
+            "new_episodes": self.new_episodes,
+            "frames": self.frames,
+            "attempts": self.attempts,
+            "expert_success_rate": self.successes / max(self.attempts, 1),
+            "violation_rate": self.violating / max(self.new_episodes, 1),
+            "episodes_per_s": self.new_episodes / max(self.seconds, 1e-9),
+            "interrupted": self.interrupted,
+        }
+
+
+def make_env(recipe: Recipe, **overrides: Any):
+    """The recipe's scene as a gymnasium env (its barriers from ``safety.barriers``)."""
+    import gymnasium as gym
+    from barrierflow.sim import ENV_IDS
+
+    cfg = recipe.env
+    if not cfg.task:
+        raise ValueError(
+            f"recipe {recipe.name!r}: env.task is empty; collect needs a barrierflow scene, "
+            f"one of {sorted(ENV_IDS)}"
+        )
+    if cfg.task not in ENV_IDS:
+        raise ValueError(f"env.task={cfg.task!r}: unknown task; known tasks: {sorted(ENV_IDS)}")
+    barriers = list(recipe.safety.barriers) or None
+    return gym.make(ENV_IDS[cfg.task], **{**cfg.env_kwargs(barriers), **overrides})
+
+
+def dataset_features(env: Any, environment_state: bool, use_videos: bool) -> dict[str, dict]:
+    """LeRobot feature spec for ``env``'s observations and actions."""
+    base = env.unwrapped
+    names = base.robot.names
+    dof = base.robot.dof
+    feats: dict[str, dict] = {
+        "observation.state": {"dtype": "float32", "shape": (dof,), "names": names},
+        "action": {"dtype": "float32", "shape": (dof,), "names": names},
+    }
+    if environment_state:
+        feats["observation.environment_state"] = {
+            "dtype": "float32",
+            "shape": (len(base.env_state_names),),
+            "names": list(base.env_state_names),
+        }
+    h, w = base.image_size
+    for cam in base.cameras:
+        feats[f"observation.images.{cam}"] = {
+            "dtype": "video" if use_videos else "image",
+            "shape": (h, w, 3),
+            "names": ["height", "width", "channels"],
+        }
+    return feats
+
+
+def _check_writable(path: Path) -> None:
+    probe = path
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK | os.X_OK):
+        raise ValueError(f"--out {str(path)!r}: {str(probe)!r} is not a writable directory")
+
+
+def prepare_out(out: Path, overwrite: bool, resume: bool) -> bool:
+    """Check ``out``; returns True when an existing dataset is to be resumed."""
+    if overwrite and resume:
+        raise ValueError("--overwrite and --resume exclude each other")
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {str(out)!r}: exists and is not a directory")
+    non_empty = out.is_dir() and any(out.iterdir())
+    if resume:
+        if not (out / "meta" / "info.json").is_file():
+            raise ValueError(f"--resume: {str(out)!r} holds no LeRobot dataset (meta/info.json)")
+        _check_writable(out)
+        return True
+    if non_empty and not overwrite:
+        raise ValueError(
+            f"--out {str(out)!r} exists and is not empty; pass --overwrite to replace it "
+            "or --resume to continue it"
+        )
+    _check_writable(out)
+    if non_empty:
+        shutil.rmtree(out)
+    elif out.is_dir():
+        out.rmdir()  # LeRobotDataset.create wants to make the directory itself
+    return False
+
+
+def run_episode(env: Any, expert: Any, seed: int) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """One expert rollout: frames (obs before the action, the action) and a summary."""
+    frames, summary = run_episode_interruptible(env, expert, seed, {"flag": False})
+    assert frames is not None
+    return frames, summary
+
+
+def collect(
+    recipe: Recipe,
+    out: str | Path,
+    episodes: int | None = None,
+    overwrite: bool = False,
+    resume: bool = False,
+    progress: bool = True,
+    on_episode: Callable[[int], None] | None = None,
+) -> CollectResult:
+    """Collect ``episodes`` expert episodes of ``recipe`` into a LeRobotDataset at ``out``."""
+    from barrierflow.sim.experts import make_expert
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    default_backend()
+    import datasets as hf_datasets
+
+    hf_datasets.disable_progress_bars()
+    out = Path(out).expanduser().resolve()
+    n_target = int(episodes if episodes is not None else recipe.dataset.episodes)
+    if n_target <= 0:
+        raise ValueError(f"--episodes {n_target}: must be > 0")
+    env = make_env(recipe)  # unknown task/robot fail here, before touching --out
+    base = env.unwrapped
+    if base.cameras:
+        check_renderer(base.model)
+    is_resume = prepare_out(out, overwrite, resume)
+    dcfg = recipe.dataset
+    repo_id = dcfg.repo_id or f"barrierflow/{recipe.name}"
+    if is_resume:
+        ds = LeRobotDataset.resume(
+            repo_id, root=out, image_writer_threads=dcfg.image_writer_threads
+        )
+        state = (
+            json.loads((out / "meta" / PROGRESS_FILE).read_text())
+            if (out / "meta" / PROGRESS_FILE).is_file()
+            else {}
+        )
+        expected = dataset_features(env, dcfg.environment_state, dcfg.use_videos)
+        missing = sorted(set(expected) - set(ds.meta.features))
+        if missing:
+            raise ValueError(f"--resume: {str(out)!r} lacks features {missing} of this recipe")
+    else:
+        try:
+            ds = LeRobotDataset.create(
+                repo_id,
+                fps=recipe.env.fps,
+                features=dataset_features(env, dcfg.environment_state, dcfg.use_videos),
+                root=out,
+                robot_type=base.robot.name,
+                use_videos=dcfg.use_videos,
+                image_writer_threads=dcfg.image_writer_threads,
+            )
+        except PermissionError as err:
+            raise ValueError(f"--out {str(out)!r}: cannot write ({err})") from err
+        state = {}
+    done = int(ds.meta.total_episodes)
+    next_seed = int(state.get("next_seed", dcfg.seed + done))
+    expert = make_expert(env)
+    result = CollectResult(out, done, 0, 0, 0, 0, 0, 0.0)
+
+    stop = {"flag": False}
+
+    def _on_sigint(signum: int, frame: Any) -> None:
+        if stop["flag"]:
+            raise KeyboardInterrupt
+        stop["flag"] = True
+        print("\ninterrupt: finishing cleanly (Ctrl-C again to abort now)", file=sys.stderr)
+
+    previous = signal.signal(signal.SIGINT, _on_sigint)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(
+            total=n_target,
+            initial=min(done, n_target),
+            unit="ep",
+            desc=recipe.name,
+            file=sys.stderr,
+            dynamic_ncols=True,
+        )
+    t0 = time.perf_counter()
+    try:
+        while result.episodes < n_target and not stop["flag"]:
+            seed = next_seed
+            frames, summary = run_episode_interruptible(env, expert, seed, stop)
+            if frames is None:
+                break
+            next_seed += 1
+            result.attempts += 1
+            if not summary["success"]:
+                continue
+            result.successes += 1
+            for fr in frames:
+                obs = fr["obs"]
+                frame: dict[str, Any] = {
+                    "observation.state": np.asarray(obs["agent_pos"], dtype=np.float32),
+                    "action": np.asarray(fr["action"], dtype=np.float32),
+                    "task": summary["task"],
+                }
+                if dcfg.environment_state:
+                    frame["observation.environment_state"] = obs["environment_state"]
+                for cam, img in obs.get("pixels", {}).items():
+                    frame[f"observation.images.{cam}"] = img
+                ds.add_frame(frame)
+            ds.save_episode()
+            result.episodes += 1
+            result.new_episodes += 1
+            result.frames += summary["frames"]
+            result.violating += summary["h_min"] < 0
+            result.per_episode.append(summary)
+            _write_progress(out, next_seed, recipe.name)
+            if bar is not None:
+                bar.update(1)
+            if on_episode is not None:
+                on_episode(result.episodes)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        result.interrupted = stop["flag"]
+        if ds.has_pending_frames() if hasattr(ds, "has_pending_frames") else False:
+            ds.clear_episode_buffer()
+        ds.finalize()
+        _write_progress(out, next_seed, recipe.name)
+        result.seconds = time.perf_counter() - t0
+        if bar is not None:
+            bar.close()
+        env.close()
+    return result
+
+
+def run_episode_interruptible(
+    env: Any, expert: Any, seed: int, stop: dict[str, bool]
+) -> tuple[list[dict[str, Any]] | None, dict[str, Any]]:
+    """:func:`run_episode` that gives up (returns ``None`` frames) once ``stop`` is set."""
+    obs, info = env.reset(seed=seed)
+    expert.reset()
+    frames = []
+    h_min = info["h_min"]
+    while True:
+        if stop["flag"]:
+            return None, {}
+        action = expert.act()
+        frames.append({"obs": obs, "action": action})
+        obs, _, terminated, truncated, info = env.step(action)
+        h_min = min(h_min, info["h_min"])
+        if terminated or truncated:
+            break
+    return frames, {
+        "seed": seed,
+        "success": bool(info["is_success"]),
+        "frames": len(frames),
+        "h_min": h_min,
+        "task": env.unwrapped.task,
+        "scenario": getattr(env.unwrapped, "scenario", None),
+    }
+
+
+def _write_progress(out: Path, next_seed: int, recipe: str) -> None:
+    meta = out / "meta"
+    if meta.is_dir():
+        (meta / PROGRESS_FILE).write_text(json.dumps({"next_seed": next_seed, "recipe": recipe}))

@@ -1,0 +1,30 @@
+name: so101_pick_place
+description: >
+  SO-101 pick-and-place in MuJoCo with a spherical keep-out zone (the paper's soft obstacle).
+  Scenarios: "delayed" (the target starts in the zone and is moved out after a delay) and
+  "distractor" (one cube in the zone, carry path to the bowl crosses it).
+env:
+  robot: so101
+  task: so101_pick_place
+  fps: 30
+  substeps: 16          # physics timestep = 1 / (fps * substeps)
+  image_size: [96, 96]  # height, width of every camera
+  cameras: [front, wrist]
+  max_episode_steps: 360
+  scenarios: [delayed, distractor]
+  move_delay_s: 0.8
+dataset:
+  repo_id: barrierflow/so101_pick_place
+  episodes: 50
+  seed: 0
+  use_videos: false
+  image_writer_threads: 4
+  environment_state: true
+safety:
+  method: cbf_fm
+  alpha: 5.0
+  kappa: 50.0
+  tau_s: 0.5
+  condition: discrete
+  barriers:
+    - {type: sphere, center: [0.22, 0.0, 0.03], radius: 0.07, frame: gripperframe}
