@@ -1,0 +1,143 @@
+"""Environments: registration, spaces, seeding, barrier values against MuJoCo, experts."""
+
+from __future__ import annotations
+
+import barrierflow.sim  # noqa: F401  (registers the ids)
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from barrierflow.kinematics import ChainKinematics
+from barrierflow.sim import ENV_IDS
+from barrierflow.sim.experts import make_expert
+
+
+def _make(task: str, **kw):
+    return gym.make(ENV_IDS[task], **{"cameras": (), **kw})
+
+
+@pytest.mark.parametrize("task", sorted(ENV_IDS))
+def test_spaces_and_observation(task: str) -> None:
+    env = gym.make(ENV_IDS[task], image_size=(32, 40))
+    obs, info = env.reset(seed=1)
+    assert set(obs["pixels"]) == {"front", "wrist"}
+    for img in obs["pixels"].values():
+        assert img.shape == (32, 40, 3) and img.dtype == np.uint8
+        assert img.std() > 5  # something was rendered
+    assert obs["agent_pos"].dtype == np.float32
+    assert env.observation_space.contains(obs)
+    assert env.unwrapped._max_episode_steps > 0
+    assert isinstance(info["task"], str) and info["task"]
+    assert info["is_success"] is False
+    assert env.unwrapped.robot.dof == env.action_space.shape[0]
+    with pytest.raises(ValueError, match="action: expected"):
+        env.step(np.zeros(env.action_space.shape[0] + 1))
+    env.close()
+
+
+@pytest.mark.parametrize("task", sorted(ENV_IDS))
+def test_seed_determinism(task: str) -> None:
+    a, b = _make(task), _make(task)
+    sa = a.reset(seed=7)[0]["environment_state"]
+    sb = b.reset(seed=7)[0]["environment_state"]
+    sc = b.reset(seed=8)[0]["environment_state"]
+    np.testing.assert_array_equal(sa, sb)
+    assert not np.allclose(sa, sc)
+    b.reset(seed=7)
+    act = np.asarray(a.unwrapped.robot.rest, dtype=np.float32) + 1.0
+    for _ in range(5):
+        oa, *_ = a.step(act)
+        ob, *_ = b.step(act)
+    np.testing.assert_array_equal(oa["environment_state"], ob["environment_state"])
+    np.testing.assert_array_equal(oa["agent_pos"], ob["agent_pos"])
+
+
+def test_so101_units_at_the_boundary() -> None:
+    """Holding the rest action keeps agent_pos at the rest pose in degrees / 0..100."""
+    env = _make("so101_pick_place")
+    env.reset(seed=0)
+    rest = np.asarray(env.unwrapped.robot.rest, dtype=np.float32)
+    for _ in range(15):
+        obs, *_ = env.step(rest)
+    np.testing.assert_allclose(obs["agent_pos"], rest, atol=0.5)
+    assert env.action_space.high[-1] == pytest.approx(100.0)
+    assert env.action_space.low[-1] == pytest.approx(0.0)
+    assert env.action_space.high[0] == pytest.approx(np.rad2deg(1.91986), rel=1e-5)
+
+
+@pytest.mark.parametrize("task", sorted(ENV_IDS))
+def test_barrier_h_matches_chain_kinematics(task: str) -> None:
+    """info['h'] from MuJoCo's sites equals h computed from pytorch-kinematics on agent_pos."""
+    env = _make(task)
+    base = env.unwrapped
+    robot = base.robot
+    kin = ChainKinematics.from_mjcf(
+        robot.mjcf, robot.tool_site, joints=[*robot.joints, None], units=robot.units
+    )
+    obs, _ = env.reset(seed=3)
+    expert = make_expert(env)
+    expert.reset()
+    for _ in range(40):
+        obs, _, _, _, info = env.step(expert.act())
+    p = kin.position(torch.tensor(obs["agent_pos"], dtype=torch.float64)).numpy()
+    (b,) = base.barriers
+    if b.kind == "sphere":
+        h = float(((p - b.center) ** 2).sum() - b.radius**2)
+    else:
+        h = float(b.normal @ p - b.offset)
+    assert info["h"][b.name] == pytest.approx(h, abs=1e-5)
+
+
+@pytest.mark.parametrize(("task", "seeds"), [("so101_pick_place", 4), ("qarm_table_cleanup", 2)])
+def test_expert_succeeds_and_ignores_the_unsafe_region(task: str, seeds: int) -> None:
+    env = _make(task)
+    expert = make_expert(env)
+    for seed in range(seeds):
+        _, info = env.reset(seed=seed)
+        assert info["h_min"] > 0, "episodes must start safe"
+        expert.reset()
+        h_min = np.inf
+        for _ in range(env.unwrapped._max_episode_steps):
+            _, _, term, trunc, info = env.step(expert.act())
+            h_min = min(h_min, info["h_min"])
+            if term or trunc:
+                break
+        assert info["is_success"], f"seed {seed}"
+        assert h_min < 0, f"seed {seed}: the expert should cross the unsafe region"
+
+
+def test_delayed_scenario_moves_the_target_out() -> None:
+    env = _make("so101_pick_place", scenarios=("delayed",))
+    base = env.unwrapped
+    env.reset(seed=5)
+    zone = base.zone
+    start = base.free_pose(base.target)[:3]
+    assert np.linalg.norm(start - zone.center) < zone.radius
+    for _ in range(int((base.move_delay_s + base.move_duration_s) * base.fps) + 2):
+        env.step(base.robot.rest)
+    end = base.free_pose(base.target)[:3]
+    assert np.linalg.norm(end[:2] - zone.center[:2]) > zone.radius
+
+
+def test_bad_configuration_errors() -> None:
+    with pytest.raises(ValueError, match="scenarios"):
+        _make("so101_pick_place", scenarios=("nope",))
+    with pytest.raises(ValueError, match="not a site"):
+        _make(
+            "qarm_table_cleanup",
+            barriers=[
+                {"type": "wall", "normal": [1, 0, 0], "offset": 0.0, "frame": "gripperframe"}
+            ],
+        )
+    with pytest.raises(ValueError, match="camera"):
+        _make("qarm_table_cleanup", cameras=("top",))
+
+
+def test_torchrl_wrapper_rollout() -> None:
+    from barrierflow.sim.rl import make_torchrl_env
+
+    env = make_torchrl_env("qarm_table_cleanup", cameras=())
+    td = env.rollout(3)
+    assert td["next", "agent_pos"].shape == (3, 5)
+    with pytest.raises(ValueError, match="unknown task"):
+        make_torchrl_env("nope")
