@@ -56,8 +56,16 @@ class PolicyConfig:
 
     def validate(self) -> None:
         """Raise a ConfigError naming the first invalid field."""
-        for name in ("chunk_size", "num_steps", "d_model", "n_layers", "n_heads", "image_size",
-                     "vocab_buckets", "max_tokens"):
+        for name in (
+            "chunk_size",
+            "num_steps",
+            "d_model",
+            "n_layers",
+            "n_heads",
+            "image_size",
+            "vocab_buckets",
+            "max_tokens",
+        ):
             if getattr(self, name) < 1:
                 raise ConfigError(f"policy.{name}={getattr(self, name)}: must be >= 1")
         if self.n_action_steps is not None and not 1 <= self.n_action_steps <= self.chunk_size:
@@ -85,6 +93,7 @@ class TrainConfig:
     ``dataset.out``/``dataset.root``); ``repo_id`` its id (default: the directory name).
     ``steps`` counts optimizer steps; one step sees ``batch_size * accumulate * devices``
     samples. ``val_fraction`` of the episodes (at least one when > 0) is held out.
+    ``cache`` decodes the dataset once into memory (images as uint8; fast on CPU).
     """
 
     dataset: str | None = None
@@ -101,6 +110,7 @@ class TrainConfig:
     seed: int = 0
     devices: int = 1
     num_workers: int = 0
+    cache: bool = True
     val_fraction: float = 0.1
     val_every: int = 250
     val_batches: int = 8

@@ -5,5 +5,11 @@ from barrierflow.training.module import Batch, OptimSettings, PolicyModule, warm
 from barrierflow.training.trainer import Trainer
 
 __all__ = [
-    "Batch", "Callback", "OptimSettings", "PolicyModule", "ProgressBar", "Trainer", "warmup_cosine"
+    "Batch",
+    "Callback",
+    "OptimSettings",
+    "PolicyModule",
+    "ProgressBar",
+    "Trainer",
+    "warmup_cosine",
 ]

@@ -126,8 +126,10 @@ class Trainer:
             module.on_train_batch_end(outputs, self.step)
             self._emit("on_train_batch_end", module, outputs, self.step)
             self.history.append({"step": self.step, **outputs})
-            if self.logger is not None and self.is_main and (
-                self.step % self.log_every == 0 or self.step == self.max_steps
+            if (
+                self.logger is not None
+                and self.is_main
+                and (self.step % self.log_every == 0 or self.step == self.max_steps)
             ):
                 rate = (self.step - s0) / max(time.perf_counter() - t0, 1e-9)
                 self.logger.log_scalars("train", self.step, {**outputs, "steps_per_s": rate})
@@ -181,11 +183,18 @@ class Trainer:
 
     def _loader(self, data: Dataset, start: int) -> DataLoader:
         sampler = ResumableBatchSampler(
-            len(data), self.batch_size, self.seed, self.rank, self.world, start  # type: ignore[arg-type]
+            len(data),
+            self.batch_size,
+            self.seed,
+            self.rank,
+            self.world,
+            start,  # type: ignore[arg-type]
         )
         # A private generator keeps worker seeding from consuming the global RNG.
         return DataLoader(
-            data, batch_sampler=sampler, num_workers=self.num_workers,
+            data,
+            batch_sampler=sampler,
+            num_workers=self.num_workers,
             generator=torch.Generator().manual_seed(self.seed),
             persistent_workers=self.num_workers > 0,
         )
@@ -231,7 +240,13 @@ class Trainer:
                 "history_tail": self.history[-1:],
             }
             path = ckpt.save_checkpoint(
-                self.checkpoint_root, self.step, module, optimizer, scheduler, rng, extra,
+                self.checkpoint_root,
+                self.step,
+                module,
+                optimizer,
+                scheduler,
+                rng,
+                extra,
                 keep=self.keep_checkpoints,
             )
             self._emit("on_checkpoint", module, path, self.step)
@@ -239,8 +254,9 @@ class Trainer:
             dist.barrier()
         return path
 
-    def _resume(self, resume: bool | str | Path, module: PolicyModule, optimizer: Any,
-                scheduler: Any) -> str | None:
+    def _resume(
+        self, resume: bool | str | Path, module: PolicyModule, optimizer: Any, scheduler: Any
+    ) -> str | None:
         if resume is False or resume is None:
             return None
         where = self.out_dir if resume is True else Path(resume)
@@ -256,7 +272,7 @@ class Trainer:
                 f"resume with --devices {state.get('world_size')} (got {self.world})"
             )
         prefix = f"rank{self.rank}."
-        set_rng_state({k[len(prefix):]: v for k, v in rng.items() if k.startswith(prefix)})
+        set_rng_state({k[len(prefix) :]: v for k, v in rng.items() if k.startswith(prefix)})
         self.step = int(state["step"])
         return str(path)
 

@@ -19,7 +19,9 @@ def features(with_images: bool = True) -> dict:
     }
     if with_images:
         f["observation.images.front"] = {
-            "dtype": "image", "shape": (IMG, IMG, 3), "names": ["height", "width", "channels"]
+            "dtype": "image",
+            "shape": (IMG, IMG, 3),
+            "names": ["height", "width", "channels"],
         }
     return f
 
@@ -38,7 +40,9 @@ def make_reach_dataset(
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     rng = np.random.default_rng(seed)
-    ds = LeRobotDataset.create("test/reach", FPS, features(with_images), root=root, use_videos=False)
+    ds = LeRobotDataset.create(
+        "test/reach", FPS, features(with_images), root=root, use_videos=False
+    )
     for _ in range(episodes):
         pos = rng.uniform(-1, 1, 2).astype(np.float32)
         target = rng.uniform(-1, 1, 2).astype(np.float32)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import random
 
@@ -36,10 +37,8 @@ def _run(tmp_path, resume=False, crash=None, **kw):
     torch.manual_seed(0)
     module = Regressor(dropout=0.2)
     trainer = _trainer(tmp_path, callbacks=[Crash(crash or 10**9)], **kw)
-    try:
+    with contextlib.suppress(KeyboardInterrupt):
         trainer.fit(module, DictData(), resume=resume)
-    except KeyboardInterrupt:
-        pass
     return trainer, module
 
 
@@ -54,8 +53,9 @@ def test_resume_is_bit_identical(tmp_path):
     want = {h["step"]: (h["loss"], h["py"], h["lr"]) for h in full.history}
     for h in resumed.history:
         assert (h["loss"], h["py"], h["lr"]) == want[h["step"]]  # exact, not approx
-    for (k, a), b in zip(full_module.state_dict().items(), resumed_module.state_dict().values(),
-                         strict=True):
+    for (k, a), b in zip(
+        full_module.state_dict().items(), resumed_module.state_dict().values(), strict=True
+    ):
         assert torch.equal(a, b), k
 
 
@@ -63,7 +63,10 @@ def test_checkpoint_layout_is_safetensors_and_json(tmp_path):
     _run(tmp_path, max_steps=4)
     path = ckpt.latest_checkpoint(tmp_path)
     assert sorted(p.name for p in path.iterdir()) == [
-        "model.safetensors", "optimizer.safetensors", "rng.safetensors", "state.json"
+        "model.safetensors",
+        "optimizer.safetensors",
+        "rng.safetensors",
+        "state.json",
     ]
     state = json.loads((path / "state.json").read_text())
     assert state["step"] == 4 and state["scheduler"]["last_epoch"] == 4

@@ -1,0 +1,188 @@
+"""``barrierflow fit RECIPE [--set key=value ...] [--dataset DIR] [--out DIR] [--devices N]
+[--resume]``: train the recipe's policy on a LeRobotDataset.
+
+Output directory (default ``runs/<recipe>``)::
+
+    config.json                         resolved recipe (after --set overrides)
+    log.mcap                            MCAP log (/config, /train, /val, /events); open in Foxglove
+    log.resume-step_XXXXXX.mcap         one more log per resumed segment
+    checkpoints/step_XXXXXX/            model.safetensors, optimizer.safetensors,
+                                        rng.safetensors, state.json (atomic; newest kept)
+    summary.json                        steps, wall time, final loss and metrics
+
+Several processes: ``--devices N`` spawns N local workers (gloo on CPU, NCCL on GPUs);
+equivalently ``torchrun --nproc-per-node N -m barrierflow.cli.main fit RECIPE``. The batch
+size is per process. Resuming needs the same number of processes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``fit`` sub-command."""
+    p = sub.add_parser(
+        "fit",
+        help="train a recipe's policy on a LeRobotDataset",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("recipe", help="recipe name in recipes/ or a YAML path")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a recipe value, e.g. train.steps=500 (repeatable)",
+    )
+    p.add_argument("--dataset", help="LeRobotDataset root (overrides train.dataset)")
+    p.add_argument("--out", help="output directory (default: runs/<recipe name>)")
+    p.add_argument("--devices", type=int, help="processes for DDP (overrides train.devices)")
+    p.add_argument(
+        "--resume", action="store_true", help="continue from the newest checkpoint in --out"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no console progress bar")
+    p.set_defaults(func=run)
+
+
+def _overrides(args: argparse.Namespace) -> list[str]:
+    extra = list(args.overrides)
+    if args.dataset:
+        extra.append(f"train.dataset={json.dumps(str(args.dataset))}")
+    if args.devices is not None:
+        extra.append(f"train.devices={args.devices}")
+    if args.no_progress:
+        extra.append("train.progress=false")
+    return extra
+
+
+def run(args: argparse.Namespace) -> int:
+    """Validate the recipe, then train in this process or in ``devices`` spawned workers."""
+    from barrierflow.config import load_recipe
+
+    overrides = _overrides(args)
+    recipe = load_recipe(args.recipe, overrides)
+    out = Path(args.out or Path("runs") / recipe.name)
+    if recipe.train.dataset is None:
+        raise ValueError(
+            "no dataset: pass --dataset DIR or set train.dataset in the recipe "
+            "(make one with `barrierflow collect RECIPE --out DIR`)"
+        )
+    world = int(os.environ.get("WORLD_SIZE", 1))
+    if recipe.train.devices > 1 and world == 1:
+        from barrierflow.training import distributed
+
+        distributed.spawn(
+            fit_recipe, recipe.train.devices, args.recipe, overrides, str(out), args.resume
+        )
+        summary = json.loads((out / "summary.json").read_text())
+    else:
+        summary = fit_recipe(args.recipe, overrides, str(out), args.resume)
+    if summary is not None:
+        print(json.dumps({k: summary[k] for k in ("steps", "seconds", "final_loss", "out")}))
+    return 0
+
+
+def build_module(recipe: Any, meta: Any) -> Any:
+    """The PolicyModule for ``recipe.policy`` (native here; LeRobot policies lazily)."""
+    cfg = recipe.policy
+    if cfg.type == "native":
+        from barrierflow.policies.native import NativePolicyModule
+
+        return NativePolicyModule.from_dataset(cfg, meta)
+    try:
+        from barrierflow.policies.lerobot import build_policy_module
+    except ImportError as err:
+        raise ValueError(
+            f"policy.type={cfg.type!r} needs barrierflow.policies.lerobot."
+            f"build_policy_module, which is not available: {err}"
+        ) from err
+    return build_policy_module(cfg, meta)
+
+
+def fit_recipe(recipe_name: str, overrides: list[str], out: str, resume: bool) -> dict | None:
+    """Train one process's share; rank 0 writes config, logs, checkpoints and summary."""
+    import torch
+    from barrierflow.config import load_recipe, to_dict
+    from barrierflow.training import ProgressBar, Trainer, distributed
+    from barrierflow.training.checkpoint import latest_checkpoint, write_json_atomic
+    from barrierflow.training.lerobot_data import CachedDataset, load_datasets, open_metadata
+    from barrierflow.training.mcap_logger import MCAPLogger
+    from barrierflow.training.serialize import seed_everything
+
+    recipe = load_recipe(recipe_name, overrides)
+    tc = recipe.train
+    rank, world = distributed.init()
+    out_dir = Path(out)
+    seed_everything(tc.seed)  # identical initial weights on every rank
+    repo_id = tc.repo_id or (getattr(recipe.dataset, "repo_id", "") or None)
+    meta = open_metadata(tc.dataset, repo_id)
+    module = build_module(recipe, meta)
+    s = module.optim
+    s.lr, s.weight_decay, s.warmup_steps = tc.lr, tc.weight_decay, tc.warmup_steps
+    s.decay_steps = max(1, tc.steps - tc.warmup_steps) if tc.cosine_decay else 0
+    train, val = load_datasets(meta, module.delta_indices(), tc.val_fraction)
+    if tc.cache:
+        train, val = CachedDataset(train), (CachedDataset(val) if val is not None else None)
+    logger = None
+    resuming = resume and latest_checkpoint(out_dir) is not None
+    if rank == 0:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(out_dir / "config.json", to_dict(recipe))
+        name = "log.mcap"
+        if resuming:
+            name = f"log.resume-{latest_checkpoint(out_dir).name}.mcap"
+        logger = MCAPLogger(out_dir / name)
+        logger.log_config(to_dict(recipe))
+    callbacks = [ProgressBar(every=max(1, tc.log_every // 2))] if tc.progress and rank == 0 else []
+    trainer = Trainer(
+        max_steps=tc.steps,
+        out_dir=out_dir,
+        batch_size=tc.batch_size,
+        accumulate=tc.accumulate,
+        precision=tc.precision,
+        grad_clip=tc.grad_clip,
+        val_every=tc.val_every,
+        val_batches=tc.val_batches,
+        checkpoint_every=tc.checkpoint_every,
+        keep_checkpoints=tc.keep_checkpoints,
+        callbacks=callbacks,
+        logger=logger,
+        log_every=tc.log_every,
+        seed=tc.seed,
+        num_workers=tc.num_workers,
+    )
+    try:
+        result = trainer.fit(module, train, val, resume=resume)
+        if val is not None and (
+            not trainer.val_history or trainer.val_history[-1]["step"] != trainer.step
+        ):
+            trainer.validate(module, val)
+    finally:
+        if logger is not None:
+            logger.log_event("fit_end", {"step": trainer.step})
+            logger.close()
+    if rank != 0:
+        return None
+    summary = {
+        **result,
+        "out": str(out_dir),
+        "world_size": world,
+        "val": trainer.val_history[-1] if trainer.val_history else None,
+        "threads": torch.get_num_threads(),
+    }
+    write_json_atomic(out_dir / "summary.json", summary)
+    return summary
+
+
+if __name__ == "__main__":  # pragma: no cover - torchrun entry: python -m barrierflow.cli.fit
+    from barrierflow.cli.main import main
+
+    sys.exit(main(["fit", *sys.argv[1:]]))
