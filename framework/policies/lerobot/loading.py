@@ -101,6 +101,7 @@ def load_lerobot_policy(
     *,
     device: str = "cpu",
     revision: str | None = None,
+    overrides: Mapping[str, Any] | None = None,
 ) -> Any:
     """Build π0 / π0.5 / SmolVLA from ``config.json``; load ``model.safetensors``, verified."""
     from lerobot.configs.policies import PreTrainedConfig
@@ -112,6 +113,10 @@ def load_lerobot_policy(
         raise ValueError(f"{directory}: config.json says type={config.type!r}, expected {type!r}")
     if config.type not in KINDS:
         raise ValueError(f"{directory}: type={config.type!r}; barrierflow adapts {KINDS}")
+    for key, value in (overrides or {}).items():  # e.g. chunk_size, train_expert_only
+        if not hasattr(config, key):
+            raise ValueError(f"overrides: {type(config).__name__} has no field {key!r}")
+        setattr(config, key, value)
     config.device = device
     spec = tiny_spec_of(directory)
     if config.type == "smolvla":
