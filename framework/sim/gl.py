@@ -13,7 +13,10 @@ _HINT = (
 
 
 def default_backend() -> str:
-    """Set ``MUJOCO_GL=egl`` unless the user chose a backend; returns the backend in use."""
+    """Use ``MUJOCO_GL=egl`` unless the user chose a backend; returns the backend in use.
+
+    MuJoCo picks its GL backend when it is first imported: call this before ``import mujoco``.
+    """
     return os.environ.setdefault("MUJOCO_GL", "egl")
 
 
