@@ -25,3 +25,18 @@ safety:
   condition: discrete
   barriers:
     - {type: wall, normal: [-1.0, 0.0, 0.0], offset: -0.18, frame: tool}
+policy:
+  type: native          # or pi0 / pi05 / smolvla (+ pretrained_path, tokenizer_path)
+  chunk_size: 10
+  num_steps: 10
+  d_model: 128
+  n_layers: 3
+  image_size: 48        # cameras are resized for the CNN encoder
+  use_environment_state: true
+train:
+  dataset: data/qarm_table_cleanup  # barrierflow collect qarm_table_cleanup --out data/qarm_table_cleanup
+  steps: 3000
+  batch_size: 32
+  lr: 3.0e-4
+  val_every: 500
+  checkpoint_every: 500

@@ -28,3 +28,18 @@ safety:
   condition: discrete
   barriers:
     - {type: sphere, center: [0.22, 0.0, 0.03], radius: 0.07, frame: gripperframe}
+policy:
+  type: native          # or pi0 / pi05 / smolvla (+ pretrained_path, tokenizer_path)
+  chunk_size: 10
+  num_steps: 10
+  d_model: 128
+  n_layers: 3
+  image_size: 48        # cameras are resized for the CNN encoder
+  use_environment_state: true
+train:
+  dataset: data/so101_pick_place  # barrierflow collect so101_pick_place --out data/so101_pick_place
+  steps: 3000
+  batch_size: 32
+  lr: 3.0e-4
+  val_every: 500
+  checkpoint_every: 500

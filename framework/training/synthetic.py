@@ -1,4 +1,5 @@
-"""A scripted LeRobotDataset for tests: a 2-D point moves towards a target (env state)."""
+"""A scripted LeRobotDataset for tests and benchmarks: a 2-D point reaches a target (the
+environment state); the image shows the target as one bright pixel."""
 
 from __future__ import annotations
 

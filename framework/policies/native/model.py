@@ -44,7 +44,8 @@ class SpatialSoftmaxCNN(nn.Module):
 def time_embedding(tau: torch.Tensor, dim: int) -> torch.Tensor:
     """Sinusoidal embedding of τ ∈ [0, 1] (B,) → (B, dim)."""
     half = dim // 2
-    freqs = torch.exp(torch.linspace(0.0, math.log(1000.0), half, device=tau.device))
+    # π0's periods 4e-3 … 4 (frequencies 0.25 … 250 per unit τ)
+    freqs = torch.exp(torch.linspace(math.log(0.25), math.log(250.0), half, device=tau.device))
     ang = 2 * math.pi * tau.float()[:, None] * freqs[None]
     return torch.cat([ang.sin(), ang.cos()], dim=-1)
 
