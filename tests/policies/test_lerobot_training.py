@@ -91,3 +91,28 @@ def test_few_steps_reduce_the_loss(dataset):
     torch.testing.assert_close(
         flow.action_space.shift.float(), torch.as_tensor(stats["mean"]).float()
     )
+
+
+@pytest.mark.parametrize("kind", ["pi0", "pi05", "smolvla"])
+def test_module_steps_exports_and_reloads(kind, dataset, tmp_path):
+    import json
+
+    from barrierflow.policies import from_lerobot
+
+    config = PolicyConfig(type=kind, chunk_size=CHUNK, num_steps=3, overrides={"tiny": True})
+    module = build_policy_module(config, dataset.meta)
+    batch = _batch(dataset, module)
+    loss = module.training_step(batch, 0)["loss"]
+    loss.backward()
+    assert torch.isfinite(loss)
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in module.parameters())
+    json.dumps(module.hparams())  # checkpoints store it as JSON
+
+    reloaded = from_lerobot(str(module.save_pretrained(tmp_path / kind)))
+    obs = {k: v[:1] for k, v in batch.items() if k.startswith("observation.")}
+    obs["task"] = batch["task"][:1]
+    noise = torch.randn(1, *reloaded.chunk_shape, generator=torch.Generator().manual_seed(4))
+    ours, _ = reloaded.sample(obs, noise=noise.clone())
+    original, _ = module.flow_policy().sample(obs, noise=noise.clone())
+    assert ours.shape == (1, CHUNK, 3)
+    torch.testing.assert_close(ours, original, atol=0, rtol=0)

@@ -14,6 +14,7 @@ from barrierflow.policies.lerobot.loading import (
     load_lerobot_policy,
     save_lerobot_policy,
 )
+from barrierflow.policies.lerobot.module import LeRobotPolicyModule, build_policy_module
 from barrierflow.policies.lerobot.processors import action_space_of, make_processors
 from barrierflow.policies.lerobot.tiny import TinySpec, make_tiny_policy, make_tiny_vlm
 from barrierflow.policies.lerobot.tokenizer import make_byte_tokenizer
@@ -21,12 +22,14 @@ from barrierflow.policies.lerobot.tokenizer import make_byte_tokenizer
 __all__ = [
     "CheckpointMismatchError",
     "LeRobotFlowPolicy",
+    "LeRobotPolicyModule",
     "PI0FlowPolicy",
     "PI05FlowPolicy",
     "PrefixCondition",
     "SmolVLAFlowPolicy",
     "TinySpec",
     "action_space_of",
+    "build_policy_module",
     "check_state_dict",
     "from_lerobot",
     "load_lerobot_policy",

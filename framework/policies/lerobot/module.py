@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import tempfile
 from dataclasses import asdict
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -24,6 +25,7 @@ from barrierflow.policies.lerobot.adapter import ADAPTERS, LeRobotFlowPolicy
 from barrierflow.policies.lerobot.loading import (
     load_lerobot_policy,
     resolve_pretrained,
+    save_lerobot_policy,
     saved_tokenizer,
 )
 from barrierflow.policies.lerobot.processors import action_space_of, make_processors
@@ -77,8 +79,20 @@ class LeRobotPolicyModule(PolicyModule):
 
     def hparams(self) -> dict[str, Any]:
         """The LeRobot config (JSON-able) and the tiny spec, if any."""
+        import draccus
+
         spec = getattr(self.policy, "barrierflow_tiny", None)
-        return {"lerobot_type": self.policy.config.type, "tiny": asdict(spec) if spec else None}
+        return {
+            "lerobot_type": self.policy.config.type,
+            "lerobot_config": draccus.encode(self.policy.config),
+            "tiny": asdict(spec) if spec else None,
+        }
+
+    def save_pretrained(self, directory: str | Path) -> Path:
+        """Write a LeRobot-format directory that ``from_lerobot(directory)`` samples from."""
+        return save_lerobot_policy(
+            self.policy, directory, self.preprocessor, self.postprocessor, self.tokenizer
+        )
 
 
 def _features(dataset_meta: Any) -> tuple[dict[str, Any], dict[str, Any]]:
