@@ -76,7 +76,9 @@ def run(args: argparse.Namespace) -> dict:
         data, _ = load_datasets(meta, native.delta_indices(), 0.0)
         result["native"] = _time_module(native, CachedDataset(data), bs, steps, warm)
         try:
-            from barrierflow.policies.lerobot import build_policy_module
+            from barrierflow.training.lerobot_data import lerobot_builder
+
+            build_policy_module = lerobot_builder()
         except ImportError:
             result["pi0_tiny"] = {
                 "skipped": "barrierflow.policies.lerobot.build_policy_module unavailable"

@@ -98,7 +98,9 @@ def build_module(recipe: Any, meta: Any) -> Any:
 
         return NativePolicyModule.from_dataset(cfg, meta)
     try:
-        from barrierflow.policies.lerobot import build_policy_module
+        from barrierflow.training.lerobot_data import lerobot_builder
+
+        build_policy_module = lerobot_builder()
     except ImportError as err:
         raise ValueError(
             f"policy.type={cfg.type!r} needs barrierflow.policies.lerobot."

@@ -76,3 +76,12 @@ class CachedDataset:
             ):
                 item[k] = v.float() / 255
         return item
+
+
+def lerobot_builder() -> Any:
+    """``build_policy_module`` of the LeRobot adapters (ImportError when unavailable)."""
+    try:
+        from barrierflow.policies.lerobot import build_policy_module
+    except ImportError:
+        from barrierflow.policies.lerobot.module import build_policy_module
+    return build_policy_module
