@@ -5,9 +5,11 @@ from __future__ import annotations
 import pytest
 import torch
 from barrierflow.flow import SamplerCallback, StepContext
-from conftest import ACTION_DIM, KINDS
+from lerobot_test_data import ACTION_DIM, KINDS
 
-JOINT = 1  # the joint with std 20 and mean -20 in conftest's stats: a non-trivial affine map
+JOINT = (
+    1  # the joint with std 20 and mean -20 in lerobot_test_data's stats: a non-trivial affine map
+)
 
 
 class JointLimit(SamplerCallback):

@@ -10,7 +10,7 @@ from barrierflow.policies.lerobot import (
     make_processors,
     save_lerobot_policy,
 )
-from conftest import make_stats
+from lerobot_test_data import make_stats
 from safetensors.torch import load_file, save_file
 
 
