@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
+
+# MuJoCo picks its GL backend at first import: default to headless EGL before anything loads it.
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 # sub-command name -> module under barrierflow.cli exposing ``register(subparsers)``;
 # each module's register() adds its parser and sets ``func`` (args -> exit code).

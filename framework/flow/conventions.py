@@ -15,8 +15,8 @@ Velocity = Callable[[torch.Tensor, torch.Tensor, Any], torch.Tensor]
 
 
 def tau_to_lerobot_time(tau: torch.Tensor) -> torch.Tensor:
-    """Our τ → LeRobot's t."""
-    return 1.0 - tau
+    """Our τ → LeRobot's t, computed in float64 and rounded once (as LeRobot rounds 1 − k/n)."""
+    return (1.0 - tau.to(torch.float64)).to(tau.dtype)
 
 
 def flip_time(lerobot_velocity: Velocity) -> Velocity:

@@ -118,7 +118,7 @@ class Sampler:
         for k in range(self.steps):
             tau = k * dtau
             trace.begin_step(k, tau)
-            tau_b = torch.full((z.shape[0],), tau, dtype=z.dtype, device=z.device)
+            tau_b = torch.full((z.shape[0],), tau, dtype=torch.float64, device=z.device).to(z.dtype)
             v = self._velocity(z, tau_b, condition)
             if not isinstance(v, torch.Tensor) or v.shape != z.shape:
                 got = tuple(v.shape) if isinstance(v, torch.Tensor) else type(v).__name__

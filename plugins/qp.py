@@ -1,0 +1,246 @@
+"""A structured solver for the CBF-FM QP ``eq_fm_cbf_const`` in the next iterate y.
+
+With y = z + (v + δ)Δτ the QP is, per sample,
+
+    min_y  ‖y − y0‖² / (2Δτ²) + λ ‖D y‖²   s.t.  aᵀy ≥ b,   vmin ≤ D y ≤ vmax,
+
+where y0 = z + vΔτ. Writing each joint's trajectory through its start and its
+finite-difference velocities, y_j = o_j + T w_j (w_j = [y_1 or u_0, u_1 … u_{H−1}]),
+the box becomes simple bounds on w and the smoothing a diagonal cost, joints decouple,
+and only the barrier row couples them. We solve the KKT system with a primal-dual
+active-set iteration over the bounds *and* the barrier row: each iteration is one
+batched (B·n) H×H solve with two right-hand sides, after which the barrier multiplier
+μ is a scalar Schur complement. Results agree with a generic QP solver (tests).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import torch
+
+#: status codes in :class:`QPResult.status`
+OPTIMAL, RELAXED, SINGULAR, MAX_ITER = 0, 1, 2, 3
+STATUS_NAMES = {OPTIMAL: "optimal", RELAXED: "relaxed", SINGULAR: "singular_gradient", MAX_ITER: "fallback"}
+
+
+@dataclass
+class QPResult:
+    """Solution ``y`` (B, H, n), barrier multiplier ``mu`` (B,), ``status`` (B,) codes,
+    barrier ``slack`` (B,) (> 0 only when relaxed) and the active-set ``iterations``."""
+
+    y: torch.Tensor
+    mu: torch.Tensor
+    status: torch.Tensor
+    slack: torch.Tensor
+    iterations: int
+    active: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def warm_start(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The final active set (upper bounds, lower bounds, barrier row), to start the next solve."""
+        return self.active
+
+
+def project_halfspace(y0: torch.Tensor, a: torch.Tensor, b: torch.Tensor, eps: float = 1e-12) -> QPResult:
+    """Closed form without terms (``eq_qp_sol``): y = y0 + ReLU(b − aᵀy0)/‖a‖² · a.
+
+    A gradient with ‖a‖² < eps (Corollary 1's singular case) leaves y0 unchanged and is
+    flagged SINGULAR when the constraint is violated.
+    """
+    gap = b - (a * y0).flatten(1).sum(1)
+    norm2 = (a * a).flatten(1).sum(1)
+    singular = norm2 < eps
+    mu = torch.where(singular, torch.zeros_like(gap), torch.relu(gap) / norm2.clamp_min(eps))
+    status = torch.where(singular & (gap > 0), SINGULAR, OPTIMAL)
+    return QPResult(y0 + mu.view(-1, 1, 1) * a, mu, status, torch.zeros_like(mu), 0)
+
+
+@lru_cache(maxsize=32)
+def _structure(horizon: int, dt: float, dtau: float, weight: float, anchored: bool):
+    """T (y = o + T w), the Hessian P = TᵀT/Δτ² + 2λ S in w and its inverse, cached."""
+    idx = np.arange(horizon)
+    T = (idx[:, None] >= idx[None, :]).astype(np.float64) * dt
+    if not anchored:
+        T[:, 0] = 1.0
+    S = np.ones(horizon)
+    S[0] = 0.0
+    P = T.T @ T / dtau**2 + 2.0 * weight * np.diag(S)
+    return T, P, np.linalg.inv(P)
+
+
+class ChunkQP:
+    """Solver for ``eq_fm_cbf_const`` with optional smoothing and velocity box (batched).
+
+    ``relax_weight`` ρ is used when the barrier row is incompatible with the box: the row
+    becomes ``aᵀy + s ≥ b`` with cost ``ρ s²/2`` (status RELAXED), so the result is the
+    box-feasible chunk closest to satisfying the barrier — never a crash or NaN. The
+    iteration runs in float64 NumPy on the CPU: the problem is small and latency-bound.
+    """
+
+    def __init__(
+        self,
+        dt: float = 1.0,
+        smoothing: float = 0.0,
+        vmin: torch.Tensor | None = None,
+        vmax: torch.Tensor | None = None,
+        relax_weight: float = 1e8,
+        max_iter: int = 60,
+        tol: float = 1e-10,
+    ) -> None:
+        self.dt = float(dt)
+        self.smoothing = float(smoothing)
+        self.set_box(vmin, vmax)
+        self.relax_weight = float(relax_weight)
+        self.max_iter = max_iter
+        self.tol = tol
+
+    def set_box(self, vmin: torch.Tensor | np.ndarray | None, vmax: torch.Tensor | np.ndarray | None) -> None:
+        """Per-joint velocity bounds (length n), or None for no box."""
+        self.vmin = None if vmin is None else np.asarray(vmin, dtype=np.float64)
+        self.vmax = None if vmax is None else np.asarray(vmax, dtype=np.float64)
+        self._bounds_key = None
+
+    def solve(
+        self,
+        y0: torch.Tensor,
+        a: torch.Tensor,
+        b: torch.Tensor,
+        dtau: float,
+        start: torch.Tensor | None = None,
+        warm_start: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    ) -> QPResult:
+        """Solve for y given y0 (B, H, n) and barrier rows ``a`` (B, H, n) or (B, m, H, n),
+        ``b`` (B,) or (B, m); ``start`` (B, n) anchors the first velocity to the robot state.
+
+        Several rows arise in the discrete condition's re-linearisations (cutting planes).
+        ``warm_start`` is a previous result's active set (consecutive denoising steps are
+        close, so the active-set iteration then usually stops after one or two solves).
+        """
+        B, H, n = y0.shape
+        single = a.dim() == 3
+        a4 = _np(a)[:, None] if single else _np(a)
+        bb = _np(b).reshape(B, -1)
+        m = a4.shape[1]
+        anchored = start is not None and self.vmin is not None
+        T, P, P_inv = _structure(H, self.dt, float(dtau), self.smoothing, anchored)
+        y0j = _np(y0).transpose(0, 2, 1)  # (B, n, H)
+        aj = a4.transpose(0, 1, 3, 2)  # (B, m, n, H)
+        offset = _np(start)[:, :, None] if anchored else np.zeros((B, n, 1))
+        c = (y0j - offset) @ T / dtau**2
+        e = aj @ T
+        b_w = bb - (aj * offset[:, None]).sum((2, 3))
+        has_box = self.vmin is not None
+        lo, hi = self._bounds(n, H, anchored) if has_box else (None, None)
+
+        singular = (e * e).sum((2, 3)) < 1e-20  # (B, m)
+        relaxed = self._infeasible(e, lo, hi, b_w) & ~singular if has_box else np.zeros((B, m), bool)
+        soft_weight = 1.0 / self.relax_weight
+
+        up, down, bar = self._initial_active(warm_start, B, n, H, m, has_box)
+        tol = self.tol * (1.0 + float(np.abs(c).max()))
+        bar_tol = tol * (1 + np.abs(b_w))
+        eye_h, eye_m = np.eye(H), np.eye(m)
+        rhs = np.empty((B, n, H, 1 + m))
+        changed = False
+        for it in range(1, self.max_iter + 1):
+            act = up | down
+            if has_box and act.any():
+                K = np.where(act[..., None], eye_h, P)
+                rhs[..., 0] = np.where(act, np.where(up, hi, lo), c)
+                rhs[..., 1:] = np.where(act[None], 0.0, e).transpose(1, 2, 3, 0)
+                sol = np.linalg.solve(K, rhs)
+                w1, w2 = sol[..., 0], sol[..., 1:].transpose(0, 3, 1, 2)
+            else:
+                w1, w2 = c @ P_inv, e @ P_inv
+            s1 = (e * w1[:, None]).sum((2, 3))  # (B, m)
+            S = np.einsum("brnh,bqnh->brq", e, w2)  # Schur complement of the rows
+            stiff = np.diagonal(S, axis1=1, axis2=2)
+            # A row stiffer than its slack (S_rr < 1/ρ) can only be met by moving far along
+            # directions it barely sees: treat it as incompatible with the box.
+            relaxed |= bar & (stiff < soft_weight) & ~singular
+            use = bar & ~singular
+            reg = np.where(relaxed, soft_weight, 1e-13 * (1 + stiff))
+            M = np.where(use[:, :, None] & use[:, None, :], S, 0.0) + eye_m * np.where(use, reg, 1.0)[:, None, :]
+            mu = np.linalg.solve(M, np.where(use, b_w - s1, 0.0)[..., None])[..., 0]
+            mu = np.where(use, mu, 0.0)
+            w = w1 + np.einsum("bq,bqnh->bnh", mu, w2)
+            s_rows = s1 + np.einsum("brq,bq->br", S, mu)
+            new_bar = np.where(bar, mu > 0, s_rows < b_w - bar_tol) & ~singular
+            changed = bool((new_bar != bar).any())
+            if has_box:
+                r = c + np.einsum("bq,bqnh->bnh", mu, e) - w @ P  # P is symmetric
+                new_up = np.where(up, r > -tol, w > hi + tol)
+                new_down = np.where(down, r < tol, w < lo - tol)
+                changed = changed or bool((new_up != up).any() or (new_down != down).any())
+                up, down = new_up, new_down
+            bar = new_bar
+            if not changed:
+                break
+        y = (w @ T.T + offset).transpose(0, 2, 1)
+        status = np.full(B, OPTIMAL, dtype=np.int64)
+        status[relaxed.any(1)] = RELAXED
+        violated = (a4 * y[:, None]).sum((2, 3)) < bb - tol * (1 + np.abs(bb))
+        status[(singular & violated).any(1)] = SINGULAR
+        slack = np.where(relaxed, np.maximum(b_w - s_rows, 0.0), 0.0).max(1)
+        if changed:
+            status[status == OPTIMAL] = MAX_ITER
+            rows = status == MAX_ITER
+            y, mu = self._fallback(y, mu, rows, P, T, c, e, b_w, lo, hi, offset)
+        to = lambda x: torch.from_numpy(np.ascontiguousarray(x)).to(y0)  # noqa: E731
+        mu_out = mu[:, 0] if single else mu
+        return QPResult(to(y), to(mu_out), torch.from_numpy(status), to(slack), it, (up, down, bar))
+
+    @staticmethod
+    def _initial_active(warm_start, B: int, n: int, H: int, m: int, has_box: bool):
+        up = np.zeros((B, n, H), dtype=bool)
+        down = np.zeros_like(up)
+        bar = np.zeros((B, m), dtype=bool)
+        if warm_start is not None and warm_start[0].shape == (B, n, H):
+            if has_box:
+                up, down = warm_start[0].copy(), warm_start[1].copy()
+            k = min(m, warm_start[2].shape[1])
+            bar[:, :k] = warm_start[2][:, :k]
+        return up, down, bar
+
+    @staticmethod
+    def _fallback(y, mu, rows, P, T, c, e, b_w, lo, hi, offset):
+        """Re-solve the samples where the active-set iteration did not settle (rare)."""
+        import qpsolvers
+        from scipy.linalg import block_diag
+
+        n, H = c.shape[1:]
+        big_p = block_diag(*([P] * n))
+        for i in np.flatnonzero(rows):
+            sol = qpsolvers.solve_qp(
+                big_p, -c[i].reshape(-1), G=-e[i].reshape(e.shape[1], -1), h=-b_w[i],
+                lb=None if lo is None else lo.reshape(-1), ub=None if hi is None else hi.reshape(-1),
+                solver="proxqp", eps_abs=1e-12, eps_rel=0.0,
+            )
+            if sol is not None:
+                y[i] = (sol.reshape(n, H) @ T.T + offset[i]).T
+                mu[i] = 0.0
+        return y, mu
+
+    def _bounds(self, n: int, H: int, anchored: bool) -> tuple[np.ndarray, np.ndarray]:
+        key = (n, H, anchored)
+        if self._bounds_key != key:
+            lo = np.broadcast_to(self.vmin.reshape(-1, 1), (n, H)).copy()
+            hi = np.broadcast_to(self.vmax.reshape(-1, 1), (n, H)).copy()
+            if not anchored:
+                lo[:, 0], hi[:, 0] = -np.inf, np.inf
+            self._bounds_key, self._bounds_val = key, (lo, hi)
+        return self._bounds_val
+
+    @staticmethod
+    def _infeasible(e: np.ndarray, lo: np.ndarray, hi: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Rows (B, m) that no box-feasible w can meet: max of eᵀw over the box < b."""
+        with np.errstate(invalid="ignore"):
+            best = np.where(e > 0, e * hi, e * lo)
+        best = np.where(e == 0, 0.0, best)
+        return best.sum((2, 3)) < b - 1e-9 * (1 + np.abs(b))
+
+
+def _np(x: torch.Tensor) -> np.ndarray:
+    return x.detach().to("cpu", torch.float64).numpy()
