@@ -156,6 +156,13 @@ class ChunkQP:
                 w1, w2 = c @ P_inv, e @ P_inv
             s1 = (e * w1[:, None]).sum((2, 3))  # (B, m)
             S = np.einsum("brnh,bqnh->brq", e, w2)  # Schur complement of the rows
+            if not has_box and m > 1:
+                # Rows only: the dual is a small non-negative least-squares problem.
+                mu = _rows_dual(S, b_w - s1, singular)
+                w = w1 + np.einsum("bq,bqnh->bnh", mu, w2)
+                s_rows = s1 + np.einsum("brq,bq->br", S, mu)
+                changed = False
+                break
             stiff = np.diagonal(S, axis1=1, axis2=2)
             # A row stiffer than its slack (S_rr < 1/ρ) can only be met by moving far along
             # directions it barely sees: treat it as incompatible with the box.
@@ -240,6 +247,22 @@ class ChunkQP:
             best = np.where(e > 0, e * hi, e * lo)
         best = np.where(e == 0, 0.0, best)
         return best.sum((2, 3)) < b - 1e-9 * (1 + np.abs(b))
+
+
+def _rows_dual(S: np.ndarray, gap: np.ndarray, singular: np.ndarray) -> np.ndarray:
+    """ν ≥ 0 minimising ½νᵀSν − gapᵀν per sample (Lawson–Hanson NNLS on S's Cholesky factor)."""
+    from scipy.optimize import nnls
+
+    B, m = gap.shape
+    mu = np.zeros((B, m))
+    for i in range(B):
+        keep = ~singular[i]
+        if not keep.any():
+            continue
+        Si = S[i][np.ix_(keep, keep)]
+        L = np.linalg.cholesky(Si + np.eye(int(keep.sum())) * 1e-12 * (1 + np.trace(Si)))
+        mu[i, keep] = nnls(L.T, np.linalg.solve(L, gap[i, keep]))[0]
+    return mu
 
 
 def _np(x: torch.Tensor) -> np.ndarray:
