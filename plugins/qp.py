@@ -149,7 +149,7 @@ class ChunkQP:
             if has_box and act.any():
                 K = np.where(act[..., None], eye_h, P)
                 rhs[..., 0] = np.where(act, np.where(up, hi, lo), c)
-                rhs[..., 1:] = np.where(act[None], 0.0, e).transpose(1, 2, 3, 0)
+                rhs[..., 1:] = np.where(act[:, None], 0.0, e).transpose(0, 2, 3, 1)
                 sol = np.linalg.solve(K, rhs)
                 w1, w2 = sol[..., 0], sol[..., 1:].transpose(0, 3, 1, 2)
             else:

@@ -1,0 +1,80 @@
+"""Entry-point plugin discovery, including a separately installed package."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+from barrierflow.cli.main import main
+from barrierflow.registry import build_plugin
+
+OURS = {"wall", "sphere", "smoothing", "velocity_box", "cbf_fm", "e2e_cbf"}
+
+
+def test_our_plugins_are_listed(capsys):
+    assert main(["plugins", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert OURS <= {r["name"] for r in rows}
+    assert all(set(r) == {"name", "kind", "module", "description"} for r in rows)
+    kinds = {r["name"]: r["kind"] for r in rows}
+    assert kinds["wall"] == "barrier" and kinds["cbf_fm"] == "callback"
+
+
+def test_build_plugin_from_a_recipe_spec():
+    wall = build_plugin({"type": "wall", "normal": [0.0, 0.0, 1.0], "offset": 0.05})
+    assert float(wall.offset) == 0.05
+
+
+def test_a_third_party_package_adds_a_barrier(tmp_path):
+    pkg = tmp_path / "src"
+    (pkg / "ring_barrier").mkdir(parents=True)
+    (pkg / "ring_barrier" / "__init__.py").write_text(textwrap.dedent('''
+        """A third-party barrier."""
+        import torch
+        from barrierflow.plugins import Barrier
+
+        class RingBarrier(Barrier):
+            """Stay within ``radius`` of the origin: h = r² − ‖p‖²."""
+            def __init__(self, radius, frame=None):
+                super().__init__(frame)
+                self.radius = radius
+            def h_task(self, p):
+                return self.radius**2 - (p * p).sum(-1), -2 * p
+    '''))
+    (pkg / "pyproject.toml").write_text(textwrap.dedent('''
+        [build-system]
+        requires = ["setuptools"]
+        build-backend = "setuptools.build_meta"
+        [project]
+        name = "ring-barrier"
+        version = "0.1"
+        [project.entry-points."barrierflow.plugins"]
+        ring = "ring_barrier:RingBarrier"
+    '''))
+    target = tmp_path / "site"
+    subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
+         "--target", str(target), str(pkg)],
+        check=True,
+    )
+    script = textwrap.dedent('''
+        import json, torch
+        from barrierflow.registry import available_plugins, build_plugin
+        from barrierflow.flow import Sampler
+        from barrierflow.kinematics import PointKinematics
+        from barrierflow.plugins import CBFFM
+        names = [p.name for p in available_plugins()]
+        ring = build_plugin({"type": "ring", "radius": 1.0})
+        flow = lambda z, t, c: torch.full_like(z, 2.0)
+        cb = CBFFM(ring, PointKinematics(2), alpha=5.0, kappa=50.0, tau_s=0.0, condition="discrete")
+        z, _ = Sampler(flow, 10, callbacks=[cb]).sample(z0=torch.zeros(4, 5, 2, dtype=torch.float64))
+        print(json.dumps({"names": names, "max_norm": float(z.norm(dim=-1).max())}))
+    ''')
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(target), os.environ.get("PYTHONPATH", "")])}
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert "ring" in result["names"] and OURS <= set(result["names"])
+    assert result["max_norm"] < 1.05  # unfiltered: 2√2; concave h leaves a small cutting-plane residual
+    assert not Path(target / "barrierflow").exists()  # barrierflow itself untouched
