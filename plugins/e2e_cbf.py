@@ -7,7 +7,6 @@ from collections import deque
 from collections.abc import Sequence
 
 import torch
-
 from barrierflow.kinematics import Kinematics
 from barrierflow.plugins.aggregate import chunk_barrier
 from barrierflow.plugins.barriers.base import Barrier
@@ -16,7 +15,8 @@ from barrierflow.plugins.barriers.base import Barrier
 class E2ECBF:
     """Post-hoc end-to-end CBF filter on each executed action (``eq_end2end_filter``).
 
-    ``q_s = argmin ‖q* − q_d‖²  s.t.  ∇h(q)·(q* − q)/Δt ≥ −α h(q)``, in closed form, applied to the next desired action ``q_d`` given the current state ``q``. Several
+    ``q_s = argmin ‖q* − q_d‖²  s.t.  ∇h(q)·(q* − q)/Δt ≥ −α h(q)``, in closed form,
+    applied to the next desired action ``q_d`` given the current state ``q``. Several
     barriers are combined with the same LSE soft-min as CBF-FM (κ). For a barrier affine in
     q (a wall on a point robot) the filtered next state satisfies
     h(q_s) ≥ (1 − αΔt) h(q) exactly, so it stays safe when αΔt ≤ 1 and h(q) ≥ 0.

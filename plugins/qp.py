@@ -144,7 +144,7 @@ class ChunkQP:
         eye_h, eye_m = np.eye(H), np.eye(m)
         rhs = np.empty((B, n, H, 1 + m))
         changed = False
-        for it in range(1, self.max_iter + 1):
+        for iteration in range(1, self.max_iter + 1):  # noqa: B007 (reported after the loop)
             act = up | down
             if has_box and act.any():
                 K = np.where(act[..., None], eye_h, P)
@@ -197,7 +197,7 @@ class ChunkQP:
             y, mu = self._fallback(y, mu, rows, P, T, c, e, b_w, lo, hi, offset)
         to = lambda x: torch.from_numpy(np.ascontiguousarray(x)).to(y0)  # noqa: E731
         mu_out = mu[:, 0] if single else mu
-        return QPResult(to(y), to(mu_out), torch.from_numpy(status), to(slack), it, (up, down, bar))
+        return QPResult(to(y), to(mu_out), torch.from_numpy(status), to(slack), iteration, (up, down, bar))
 
     @staticmethod
     def _initial_active(warm_start, B: int, n: int, H: int, m: int, has_box: bool):

@@ -6,7 +6,6 @@ from abc import ABC, abstractmethod
 from collections.abc import Sequence
 
 import torch
-
 from barrierflow.kinematics import Kinematics
 
 

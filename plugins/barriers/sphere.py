@@ -5,7 +5,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
-
 from barrierflow.plugins.barriers.base import Barrier, as_param, per_waypoint
 
 
@@ -34,7 +33,9 @@ class SphereBarrier(Barrier):
     def h_task(self, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         c = per_waypoint(self.center, p, 1)
         if c.shape[-1] != p.shape[-1]:
-            raise ValueError(f"SphereBarrier: center has {c.shape[-1]} components, the frame position has {p.shape[-1]}")
+            raise ValueError(
+                f"SphereBarrier: center has {c.shape[-1]} components, the frame position has {p.shape[-1]}"
+            )
         diff = p - c
         return (diff * diff).sum(-1) - self.radius**2, 2.0 * diff
 

@@ -5,7 +5,6 @@ from pathlib import Path
 
 import pytest
 import torch
-
 from barrierflow.flow import ActionSpace, Sampler, SamplerCallback
 from barrierflow.kinematics import ChainKinematics, PointKinematics
 from barrierflow.plugins import CBFFM, Smoothing, SphereBarrier, VelocityBox, WallBarrier
@@ -38,7 +37,7 @@ def test_point_mass_through_sphere_is_safe_and_theorem3_holds():
     unsafe, _ = sample(None, flow, 200)
     assert (bar.value(unsafe, KIN).amin(1) < 0).float().mean() > 0.5
     cb = CBFFM(bar, KIN, alpha=5.0, kappa=30.0, tau_s=0.2)
-    z, trace = sample(cb, flow, 200)
+    _z, trace = sample(cb, flow, 200)
     s = trace.summary
     assert (s["min_h_end"] >= 0).all()
     assert (s["h_end"] >= s["theorem3_bound"] - 5e-3).all()
@@ -79,7 +78,7 @@ def test_planar_arm_through_sphere_is_safe():
     unsafe, _ = sample(None, flow, 100, shape=(6, 2), noise_scale=0.05, batch=8)
     assert (bar.value(unsafe, kin).amin(1) < 0).all()
     cb = CBFFM(bar, kin, alpha=5.0, kappa=200.0, tau_s=0.0)
-    z, trace = sample(cb, flow, 100, shape=(6, 2), noise_scale=0.05, batch=8)
+    _z, trace = sample(cb, flow, 100, shape=(6, 2), noise_scale=0.05, batch=8)
     assert (trace.summary["min_h_end"] >= 0).all()
     assert (trace.summary["h_end"] >= trace.summary["theorem3_bound"] - 1e-3).all()
 
@@ -89,7 +88,7 @@ def test_velocity_box_holds_and_smoothing_smooths():
     bar = SphereBarrier([1.5, 0.0], 0.5)
     dt, vmax = 0.1, 4.0
     cb = CBFFM(bar, KIN, alpha=5.0, kappa=100.0, tau_s=0.5, terms=[VelocityBox(-vmax, vmax, dt)])
-    z, trace = sample(cb, flow, 50)
+    z, _trace = sample(cb, flow, 50)
     assert (torch.diff(z, dim=1).abs() / dt <= vmax + 1e-6).all()
     roughness = []
     for weight in (0.0, 1e-3, 1e-2):
@@ -125,7 +124,7 @@ def test_barrier_acts_in_physical_units_through_the_action_space():
     bar = WallBarrier([0.0, -1.0], -2.0)  # physical y ≤ 2
     cb = CBFFM(bar, KIN, alpha=5.0, kappa=100.0, tau_s=0.0, condition="discrete")
     z0 = torch.randn(8, 6, 4, dtype=torch.float64, generator=torch.Generator().manual_seed(0)) * 0.1
-    z, trace = Sampler(flow, 100, callbacks=[cb], action_space=space).sample(z0=z0)
+    z, _trace = Sampler(flow, 100, callbacks=[cb], action_space=space).sample(z0=z0)
     assert (space.to_physical(z)[..., 1] <= 2.0 + 1e-9).all()
     unfiltered, _ = Sampler(flow, 100, action_space=space).sample(z0=z0)
     assert (space.to_physical(unfiltered)[..., 1] > 2.0).all()

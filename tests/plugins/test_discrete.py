@@ -2,7 +2,6 @@
 
 import pytest
 import torch
-
 from barrierflow.flow import Sampler
 from barrierflow.kinematics import PointKinematics
 from barrierflow.plugins import CBFFM, SphereBarrier, WallBarrier
@@ -49,7 +48,7 @@ def test_continuous_condition_is_not_enough_at_pi0_step_count(name):
 
 def test_discrete_bound_holds_for_chunks_safe_at_tau_s():
     """h(z₁) ≥ (h₀ − Mτ_s)(1 − αΔτ)^K whenever every step met its target."""
-    z, _, trace = run("discrete", 10, BARRIERS["sphere"], recovery="none")
+    _z, _, trace = run("discrete", 10, BARRIERS["sphere"], recovery="none")
     s = trace.summary
     met = trace.stack("cbf_residual", fill=0).amax(0) <= 1e-8
     assert met.float().mean() > 0.1
@@ -57,7 +56,7 @@ def test_discrete_bound_holds_for_chunks_safe_at_tau_s():
 
 
 def test_without_recovery_unsafe_noise_only_approaches_the_safe_set():
-    z, _, trace = run("discrete", 10, BARRIERS["sphere"], recovery="none")
+    _z, _, trace = run("discrete", 10, BARRIERS["sphere"], recovery="none")
     s = trace.summary
     started_unsafe = s["h_tau_s"] < 0
     assert started_unsafe.any()

@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 import qpsolvers
 import torch
-
 from barrierflow.plugins.qp import OPTIMAL, RELAXED, SINGULAR, ChunkQP, project_halfspace
 
 

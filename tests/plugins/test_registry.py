@@ -16,7 +16,7 @@ OURS = {"wall", "sphere", "smoothing", "velocity_box", "cbf_fm", "e2e_cbf"}
 def test_our_plugins_are_listed(capsys):
     assert main(["plugins", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)
-    assert OURS <= {r["name"] for r in rows}
+    assert {r["name"] for r in rows} >= OURS
     assert all(set(r) == {"name", "kind", "module", "description"} for r in rows)
     kinds = {r["name"]: r["kind"] for r in rows}
     assert kinds["wall"] == "barrier" and kinds["cbf_fm"] == "callback"
@@ -75,6 +75,6 @@ def test_a_third_party_package_adds_a_barrier(tmp_path):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(target), os.environ.get("PYTHONPATH", "")])}
     out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
     result = json.loads(out.stdout.strip().splitlines()[-1])
-    assert "ring" in result["names"] and OURS <= set(result["names"])
+    assert "ring" in result["names"] and set(result["names"]) >= OURS
     assert result["max_norm"] < 1.05  # unfiltered: 2√2; concave h leaves a small cutting-plane residual
     assert not Path(target / "barrierflow").exists()  # barrierflow itself untouched

@@ -81,10 +81,7 @@ def test_barrier_h_matches_chain_kinematics(task: str) -> None:
         obs, _, _, _, info = env.step(expert.act())
     p = kin.position(torch.tensor(obs["agent_pos"], dtype=torch.float64)).numpy()
     (b,) = base.barriers
-    if b.kind == "sphere":
-        h = float(((p - b.center) ** 2).sum() - b.radius**2)
-    else:
-        h = float(b.normal @ p - b.offset)
+    h = float(((p - b.center) ** 2).sum() - b.radius ** 2) if b.kind == "sphere" else float(b.normal @ p - b.offset)
     assert info["h"][b.name] == pytest.approx(h, abs=1e-5)
 
 
