@@ -7,6 +7,7 @@ repeats (after a warm-up), median over repeats; ratios are to ``none`` for the s
 from __future__ import annotations
 
 import argparse
+import contextlib
 import statistics
 import time
 from typing import Any
@@ -86,10 +87,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             net(torch.randn(batch, H, N, generator=gen), torch.rand(batch, generator=gen))
             if (time.perf_counter() - t0) * STEPS < 2.0:
                 for m in MODES:
-                    try:
+                    with contextlib.suppress(ValueError):  # reported by the timed repeats
                         samplers[m].sample(z0=torch.randn(batch, H, N, generator=gen))
-                    except ValueError:
-                        pass  # reported by the timed repeats
             times: dict[str, list[float]] = {m: [] for m in MODES}
             qp: dict[str, list[float]] = {m: [] for m in MODES}
             errors: dict[str, str] = {}

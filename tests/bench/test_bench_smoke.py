@@ -1,0 +1,49 @@
+"""Fast smoke test of the sampler/safety benchmarks and the demo through the CLI."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from barrierflow.cli.main import main
+
+
+def _json(capsys: pytest.CaptureFixture[str], argv: list[str]) -> dict:
+    assert main(argv) == 0
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+def test_bench_sampler_schema(capsys: pytest.CaptureFixture[str]) -> None:
+    """Rows carry the issue-2 keys; mode none has ratio 1.0 and no QP time."""
+    out = _json(capsys, ["bench", "sampler", "--json", "--nets", "tiny", "--batches", "1", "--repeats", "1"])
+    rows = out["rows"]
+    assert {r["mode"] for r in rows} == {"none", "cbf_closed", "cbf_qp"}
+    for r in rows:
+        assert {"batch", "mode", "net", "ms_per_sample", "ratio_to_unfiltered", "qp_ms_per_active_step"} <= set(r)
+        assert r["net"] == "tiny" and r["batch"] == 1
+    none = next(r for r in rows if r["mode"] == "none")
+    assert none["ratio_to_unfiltered"] == 1.0 and none["qp_ms_per_active_step"] is None
+    qp = next(r for r in rows if r["mode"] == "cbf_qp")
+    assert qp["ms_per_sample"] > 0 and qp["qp_ms_per_active_step"] > 0
+    assert out["net_params"]["tiny"] > 0
+
+
+def test_bench_safety_schema(capsys: pytest.CaptureFixture[str]) -> None:
+    """Rows carry the issue-5 keys; the discrete condition is safe on the concentrated wall flow."""
+    out = _json(capsys, ["bench", "safety", "--json", "--batch", "4", "--steps", "5", "--flows", "concentrated_wall"])
+    rows = out["rows"]
+    assert {r["condition"] for r in rows} == {"continuous", "discrete"}
+    for r in rows:
+        keys = {"condition", "steps", "safe_fraction", "mean_displacement", "ms_per_sample", "flow", "barrier"}
+        assert keys <= set(r)
+        assert 0.0 <= r["safe_fraction"] <= 1.0 and r["mean_displacement"] >= 0 and r["steps"] == 5
+    assert next(r for r in rows if r["condition"] == "discrete")["safe_fraction"] == 1.0
+
+
+def test_demo_writes_plot(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The demo prints its table and saves the PNG."""
+    assert main(["demo", "--out", str(tmp_path), "--batch", "4"]) == 0
+    text = capsys.readouterr().out
+    assert "cbf_fm" in text and "unfiltered" in text
+    assert (tmp_path / "safe_sampling.png").stat().st_size > 0
