@@ -8,6 +8,7 @@ from collections.abc import Sequence
 from typing import Literal
 
 import torch
+
 from barrierflow.flow import SamplerCallback, StepContext
 from barrierflow.kinematics import Kinematics
 from barrierflow.plugins.aggregate import chunk_barrier, chunk_barrier_value

@@ -7,6 +7,7 @@ from collections import deque
 from collections.abc import Sequence
 
 import torch
+
 from barrierflow.kinematics import Kinematics
 from barrierflow.plugins.aggregate import chunk_barrier
 from barrierflow.plugins.barriers.base import Barrier

@@ -112,6 +112,7 @@ def build_module(recipe: Any, meta: Any) -> Any:
 def fit_recipe(recipe_name: str, overrides: list[str], out: str, resume: bool) -> dict | None:
     """Train one process's share; rank 0 writes config, logs, checkpoints and summary."""
     import torch
+
     from barrierflow.config import load_recipe, to_dict
     from barrierflow.training import ProgressBar, Trainer, distributed
     from barrierflow.training.checkpoint import latest_checkpoint, write_json_atomic

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+
 from barrierflow.config.base import ConfigError, apply_overrides, from_dict
 from barrierflow.config.env import DatasetConfig, EnvConfig
 from barrierflow.config.safety import SafetyConfig

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from barrierflow.config.recipe import Recipe
 from barrierflow.sim.gl import check_renderer, default_backend
 
@@ -62,6 +63,7 @@ class CollectResult:
 def make_env(recipe: Recipe, **overrides: Any):
     """The recipe's scene as a gymnasium env (its barriers from ``safety.barriers``)."""
     import gymnasium as gym
+
     from barrierflow.sim import ENV_IDS
 
     cfg = recipe.env
@@ -152,8 +154,9 @@ def collect(
     on_episode: Callable[[int], None] | None = None,
 ) -> CollectResult:
     """Collect ``episodes`` expert episodes of ``recipe`` into a LeRobotDataset at ``out``."""
-    from barrierflow.sim.experts import make_expert
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from barrierflow.sim.experts import make_expert
 
     default_backend()
     import datasets as hf_datasets

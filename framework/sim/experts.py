@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from barrierflow.sim.envs.base import ArmEnv
 from barrierflow.sim.ik import SiteIK
 

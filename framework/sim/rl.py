@@ -9,8 +9,9 @@ def make_torchrl_env(task: str, num_workers: int = 1, **env_kwargs: Any):
     """A torchrl ``GymWrapper`` of the scene ``task``, or a ``ParallelEnv`` of ``num_workers``
     of them (each worker builds its own MuJoCo model and renderer)."""
     import gymnasium as gym
-    from barrierflow.sim import ENV_IDS
     from torchrl.envs import GymWrapper, ParallelEnv
+
+    from barrierflow.sim import ENV_IDS
 
     if task not in ENV_IDS:
         raise ValueError(f"task={task!r}: unknown task; known tasks: {sorted(ENV_IDS)}")

@@ -22,8 +22,9 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from barrierflow.training.serialize import join_tensors, split_tensors
 from safetensors.torch import load_file, save_file
+
+from barrierflow.training.serialize import join_tensors, split_tensors
 
 FORMAT = 1
 _STEP_DIR = re.compile(r"^step_(\d+)$")

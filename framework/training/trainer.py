@@ -11,14 +11,15 @@ from typing import Any, Literal
 
 import torch
 import torch.distributed as dist
+from torch import nn
+from torch.utils.data import DataLoader, Dataset
+
 from barrierflow.training import checkpoint as ckpt
 from barrierflow.training import distributed
 from barrierflow.training.callbacks import Callback
 from barrierflow.training.data import ResumableBatchSampler
 from barrierflow.training.module import PolicyModule
 from barrierflow.training.serialize import rng_state, seed_everything, set_rng_state
-from torch import nn
-from torch.utils.data import DataLoader, Dataset
 
 
 class _TrainingStep(nn.Module):

@@ -6,6 +6,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Sequence
 
 import torch
+
 from barrierflow.kinematics import Kinematics
 
 

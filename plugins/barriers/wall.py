@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
+
 from barrierflow.plugins.barriers.base import Barrier, as_param, per_waypoint
 
 

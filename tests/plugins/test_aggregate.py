@@ -3,10 +3,11 @@
 import math
 
 import torch
-from barrierflow.kinematics import PointKinematics
-from barrierflow.plugins import SphereBarrier, WallBarrier, chunk_barrier
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
+from barrierflow.kinematics import PointKinematics
+from barrierflow.plugins import SphereBarrier, WallBarrier, chunk_barrier
 
 
 @settings(max_examples=60, deadline=None)

@@ -5,6 +5,7 @@ from pathlib import Path
 
 import pytest
 import torch
+
 from barrierflow.flow import ActionSpace, Sampler, SamplerCallback
 from barrierflow.kinematics import ChainKinematics, PointKinematics
 from barrierflow.plugins import CBFFM, Smoothing, SphereBarrier, VelocityBox, WallBarrier

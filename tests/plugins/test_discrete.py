@@ -2,6 +2,7 @@
 
 import pytest
 import torch
+
 from barrierflow.flow import Sampler
 from barrierflow.kinematics import PointKinematics
 from barrierflow.plugins import CBFFM, SphereBarrier, WallBarrier

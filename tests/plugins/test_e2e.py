@@ -1,6 +1,7 @@
 """The post-hoc E2E-CBF filter keeps the next state safe."""
 
 import torch
+
 from barrierflow.kinematics import PointKinematics
 from barrierflow.plugins import E2ECBF, FilteredActionQueue, WallBarrier
 

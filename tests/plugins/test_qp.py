@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import qpsolvers
 import torch
+
 from barrierflow.plugins.qp import OPTIMAL, RELAXED, SINGULAR, ChunkQP, project_halfspace
 
 

@@ -8,8 +8,9 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 import pytest
 import torch
-from barrierflow.policies.lerobot import from_lerobot, make_byte_tokenizer, make_tiny_policy
 from lerobot_test_data import ACTION_DIM, CHUNK, KINDS, STATE_DIM, make_stats
+
+from barrierflow.policies.lerobot import from_lerobot, make_byte_tokenizer, make_tiny_policy
 
 
 @pytest.fixture(scope="session")

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import pytest
 import torch
-from barrierflow.flow import SamplerCallback, StepContext
 from lerobot_test_data import ACTION_DIM, KINDS
+
+from barrierflow.flow import SamplerCallback, StepContext
 
 JOINT = (
     1  # the joint with std 20 and mean -20 in lerobot_test_data's stats: a non-trivial affine map

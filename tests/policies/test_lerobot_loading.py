@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import pytest
 import torch
+from lerobot_test_data import make_stats
+from safetensors.torch import load_file, save_file
+
 from barrierflow.policies import from_lerobot, load_lerobot_policy
 from barrierflow.policies.lerobot import (
     CheckpointMismatchError,
     make_processors,
     save_lerobot_policy,
 )
-from lerobot_test_data import make_stats
-from safetensors.torch import load_file, save_file
 
 
 @pytest.fixture(scope="module", params=["pi0", "smolvla"])

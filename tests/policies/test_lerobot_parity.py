@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import pytest
 import torch
-from barrierflow.flow import FlowPolicy, SamplerCallback, StepContext
 from lerobot_test_data import ACTION_DIM, CHUNK, KINDS
+
+from barrierflow.flow import FlowPolicy, SamplerCallback, StepContext
 
 # Parity tolerance. With identical time values the two loops agree bit for bit; the
 # Sampler computes LeRobot time as float32(1) - float32(k/n) where LeRobot rounds
@@ -67,9 +68,10 @@ def test_callbacks_see_lerobot_unnormalised_actions(kind, adapters, observation)
 
 def test_action_space_inverts_each_normalisation_mode(tiny_policies, tokenizer):
     """Every mode: to_physical is LeRobot's unnormaliser, from_physical its normaliser."""
-    from barrierflow.policies.lerobot import action_space_of, make_processors
     from lerobot.configs import NormalizationMode
     from lerobot_test_data import make_stats
+
+    from barrierflow.policies.lerobot import action_space_of, make_processors
 
     policy = tiny_policies["pi0"]
     z = torch.randn(2, CHUNK, 32, generator=torch.Generator().manual_seed(5))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+
 from barrierflow.config.train import PolicyConfig
 from barrierflow.policies.lerobot.module import LeRobotPolicyModule, build_policy_module
 from barrierflow.training import PolicyModule

@@ -7,6 +7,7 @@ import signal
 
 import numpy as np
 import pytest
+
 from barrierflow.cli.main import main
 from barrierflow.config import load_recipe
 from barrierflow.sim.collect import collect, make_env
@@ -108,6 +109,7 @@ def test_cli_errors(tmp_path, capsys) -> None:
 
 def test_missing_gl_backend_names_what_to_install(monkeypatch) -> None:
     import mujoco
+
     from barrierflow.sim import gl
 
     def broken(*a, **k):

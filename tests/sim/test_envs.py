@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-import barrierflow.sim  # noqa: F401  (registers the ids)
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+
+import barrierflow.sim  # noqa: F401  (registers the ids)
 from barrierflow.kinematics import ChainKinematics
 from barrierflow.sim import ENV_IDS
 from barrierflow.sim.experts import make_expert

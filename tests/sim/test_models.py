@@ -6,6 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 import torch
+
 from barrierflow.kinematics import ChainKinematics
 from barrierflow.sim.robots import ASSETS, QARM, SO101
 

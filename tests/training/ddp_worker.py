@@ -6,9 +6,10 @@ import os
 from pathlib import Path
 
 import torch
-from barrierflow.training import Trainer
 from safetensors.torch import save_file
 from tiny import DictData, Regressor
+
+from barrierflow.training import Trainer
 
 
 def train(out: str, steps: int, batch_size: int) -> None:

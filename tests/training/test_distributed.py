@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import torch
-from barrierflow.training import checkpoint as ckpt
-from barrierflow.training import distributed
 from ddp_worker import train
 from safetensors.torch import load_file
 from tiny import Regressor
+
+from barrierflow.training import checkpoint as ckpt
+from barrierflow.training import distributed
 
 
 def test_two_process_ddp_matches_single_process(tmp_path):

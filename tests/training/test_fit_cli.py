@@ -6,6 +6,7 @@ import json
 
 import pytest
 import yaml
+
 from barrierflow.cli.main import main
 from barrierflow.config import ConfigError, load_recipe
 

@@ -5,11 +5,12 @@ from __future__ import annotations
 import json
 
 import torch
+from mcap.reader import make_reader
+from tiny import DictData, Regressor
+
 from barrierflow.flow import SampleTrace
 from barrierflow.training import Trainer
 from barrierflow.training.mcap_logger import MCAPLogger
-from mcap.reader import make_reader
-from tiny import DictData, Regressor
 
 
 def test_mcap_channels_are_json_schema(tmp_path):

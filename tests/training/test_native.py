@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import torch
+
 from barrierflow.config.train import PolicyConfig
 from barrierflow.flow import FlowPolicy, Sampler
 from barrierflow.policies.native import NativePolicyModule, load_native_policy

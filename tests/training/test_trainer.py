@@ -9,10 +9,11 @@ import random
 import numpy as np
 import pytest
 import torch
-from barrierflow.training import Callback, Trainer
-from barrierflow.training import checkpoint as ckpt
 from safetensors.torch import load_file
 from tiny import DictData, Regressor
+
+from barrierflow.training import Callback, Trainer
+from barrierflow.training import checkpoint as ckpt
 
 
 class Crash(Callback):
@@ -111,8 +112,9 @@ def test_accumulation_matches_large_batch(tmp_path):
 
 
 def _paired_loader(t: Trainer):
-    from barrierflow.training.data import ResumableBatchSampler
     from torch.utils.data import DataLoader
+
+    from barrierflow.training.data import ResumableBatchSampler
 
     def loader(data, start):
         big = ResumableBatchSampler(len(data), 16, t.seed)

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import torch
-from barrierflow.training import PolicyModule
 from torch import nn
+
+from barrierflow.training import PolicyModule
 
 
 class DictData(torch.utils.data.Dataset):

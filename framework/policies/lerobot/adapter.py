@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import torch
+
 from barrierflow.flow import ActionSpace, Sampler, SamplerCallback, SampleTrace, flip_time
 
 OBS_LANGUAGE_TOKENS = "observation.language.tokens"

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+
 from barrierflow.policies.lerobot.tiny import KINDS, build_policy, tiny_spec_of, write_tiny_marker
 
 WEIGHTS_FILE = "model.safetensors"

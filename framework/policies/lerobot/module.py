@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+
 from barrierflow.policies.lerobot.adapter import ADAPTERS, LeRobotFlowPolicy
 from barrierflow.policies.lerobot.loading import (
     load_lerobot_policy,
@@ -165,8 +166,9 @@ def build_policy_module(policy_config: Any, dataset_meta: Any) -> LeRobotPolicyM
         )
         tokenizer = tokenizer if tokenizer is not None else make_byte_tokenizer()
     else:
-        from barrierflow.policies.lerobot.tiny import build_policy
         from lerobot.policies.factory import make_policy_config
+
+        from barrierflow.policies.lerobot.tiny import build_policy
 
         policy = build_policy(make_policy_config(kind, device="cpu", **fields))
     pre, post = make_processors(policy, dict(dataset_meta.stats), tokenizer)

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+
 from barrierflow.flow import ActionSpace
 
 PREPROCESSOR_FILE = "policy_preprocessor.json"

@@ -17,8 +17,9 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from barrierflow.policies.lerobot.tokenizer import make_byte_tokenizer
 from torch import nn
+
+from barrierflow.policies.lerobot.tokenizer import make_byte_tokenizer
 
 TINY_FILE = "barrierflow_tiny.json"
 KINDS = ("pi0", "pi05", "smolvla")

@@ -8,10 +8,11 @@ import math
 from typing import Any
 
 import torch
-from barrierflow.flow import ActionSpace
-from barrierflow.policies.native.tokenize import hash_tokens
 from torch import nn
 from torch.nn import functional as F  # noqa: N812
+
+from barrierflow.flow import ActionSpace
+from barrierflow.policies.native.tokenize import hash_tokens
 
 STATE, ENV, ACTION = "observation.state", "observation.environment_state", "action"
 

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+
 from barrierflow.config import from_dict
 from barrierflow.config.train import PolicyConfig
 from barrierflow.flow import Sampler

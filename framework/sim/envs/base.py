@@ -9,9 +9,10 @@ from typing import Any
 import gymnasium as gym
 import mujoco
 import numpy as np
+from gymnasium import spaces
+
 from barrierflow.sim.barriers import SimBarrier, measure, parse_barriers
 from barrierflow.sim.robots import RobotSpec
-from gymnasium import spaces
 
 
 class ArmEnv(gym.Env):

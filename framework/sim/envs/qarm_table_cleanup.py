@@ -12,6 +12,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+
 from barrierflow.sim.envs.base import ArmEnv
 from barrierflow.sim.robots import ASSETS, QARM
 
