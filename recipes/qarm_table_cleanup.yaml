@@ -20,7 +20,7 @@ dataset:
 safety:
   method: cbf_fm
   alpha: 5.0
-  kappa: 50.0
+  kappa: 500.0        # h in metres: ln(H)/κ ≈ 5 mm of margin
   tau_s: 0.5
   condition: discrete
   barriers:

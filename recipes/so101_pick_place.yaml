@@ -23,7 +23,7 @@ dataset:
 safety:
   method: cbf_fm
   alpha: 5.0
-  kappa: 50.0
+  kappa: 10000.0      # h is in m² for the sphere (r² ≈ 0.005): keep ln(H)/κ ≪ r²
   tau_s: 0.5
   condition: discrete
   barriers:

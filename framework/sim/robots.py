@@ -44,6 +44,15 @@ class RobotSpec:
         """Action dimensions: arm joints plus one gripper."""
         return len(self.joints) + 1
 
+    def kinematics(self, frame: str | None = None):
+        """Barrier kinematics on this robot's MJCF, in env/dataset action units (gripper moves no frame)."""
+        from barrierflow.kinematics import ChainKinematics
+
+        return ChainKinematics.from_mjcf(
+            self.mjcf, frame or self.tool_site, joints=[*self.joints, None], units=self.units,
+            root_body=self.base_body,
+        )
+
     def arm_scale(self) -> float:
         """Radians per env unit for the arm joints."""
         return math.pi / 180.0 if self.units == "deg" else 1.0

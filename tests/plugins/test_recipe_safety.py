@@ -1,0 +1,53 @@
+"""A recipe's safety section on the real SO-101 model, checked with MuJoCo's own site positions."""
+
+import mujoco
+import numpy as np
+import torch
+
+from barrierflow.config import load_recipe
+from barrierflow.flow import Sampler
+from barrierflow.plugins import CBFFM
+from barrierflow.sim.robots import get_robot
+
+
+def test_so101_recipe_keeps_the_gripper_out_of_the_zone():
+    recipe = load_recipe("so101_pick_place")
+    robot = get_robot("so101")
+    kin = robot.kinematics()
+    safety = recipe.safety.build(kin)
+    assert isinstance(safety, CBFFM) and safety.condition == "discrete"
+    sphere = recipe.safety.barriers[0]
+    centre, radius = np.array(sphere["center"]), sphere["radius"]
+
+    # a configuration whose tool point sits inside the zone (random search in joint space)
+    gen = torch.Generator().manual_seed(0)
+    candidates = (torch.rand(20000, 1, 6, generator=gen, dtype=torch.float64) - 0.5) * 180
+    dist = (kin.position(candidates)[:, 0] - torch.tensor(centre)).norm(dim=-1)
+    inside = candidates[dist.argmin(), 0]
+    assert float(dist.min()) < 0.5 * radius
+    H = 10
+    target = inside.expand(H, 6)
+
+    def concentrated(z, tau, c):
+        return (target - z) / (1 - tau.view(-1, 1, 1)).clamp_min(1e-3)
+
+    z0 = torch.randn(8, H, 6, generator=gen, dtype=torch.float64) * 20.0
+    chunk, trace = Sampler(concentrated, 10, callbacks=[safety]).sample(z0=z0)
+
+    model = mujoco.MjModel.from_xml_path(str(robot.mjcf))
+    data = mujoco.MjData(model)
+    site = model.site(robot.tool_site).id
+    joint_adr = [model.joint(j).qposadr[0] for j in robot.joints]
+
+    def mujoco_h(q_deg):
+        data.qpos[:] = 0
+        data.qpos[joint_adr] = np.deg2rad(q_deg[:5])
+        mujoco.mj_kinematics(model, data)
+        return float(((data.site_xpos[site] - centre) ** 2).sum() - radius**2)
+
+    assert mujoco_h(target[0].numpy()) < 0  # the unfiltered chunk ends inside the zone
+    started_safe = trace.summary["h_tau_s"] >= 0
+    assert started_safe.any() or safety.recovery == "finite_time"
+    for b in range(chunk.shape[0]):
+        hs = [mujoco_h(chunk[b, i].numpy()) for i in range(H)]
+        assert min(hs) >= -1e-9, (b, min(hs))
