@@ -63,7 +63,7 @@ class CBFFM(SamplerCallback):
         tau_s: float = 0.5,
         terms: Sequence[Smoothing | VelocityBox] = (),
         condition: Condition = "continuous",
-        sqp_iters: int = 8,
+        sqp_iters: int = 24,
         recovery: Recovery = "none",
         margin: float = 0.0,
         relax_weight: float = 1e8,

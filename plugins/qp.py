@@ -86,7 +86,7 @@ class ChunkQP:
         vmin: torch.Tensor | None = None,
         vmax: torch.Tensor | None = None,
         relax_weight: float = 1e8,
-        max_iter: int = 60,
+        max_iter: int = 30,
         tol: float = 1e-10,
     ) -> None:
         self.dt = float(dt)
@@ -142,18 +142,23 @@ class ChunkQP:
         tol = self.tol * (1.0 + float(np.abs(c).max()))
         bar_tol = tol * (1 + np.abs(b_w))
         eye_h, eye_m = np.eye(H), np.eye(m)
-        rhs = np.empty((B, n, H, 1 + m))
-        changed = False
+        rhs_free = np.concatenate([c[..., None], e.transpose(0, 2, 3, 1)], axis=-1)  # (B, n, H, 1+m)
+        sol_free = P_inv @ rhs_free  # the solve of every joint without active bounds
+        moving = np.ones(B, dtype=bool)
         for iteration in range(1, self.max_iter + 1):  # noqa: B007 (reported after the loop)
             act = up | down
-            if has_box and act.any():
-                K = np.where(act[..., None], eye_h, P)
-                rhs[..., 0] = np.where(act, np.where(up, hi, lo), c)
-                rhs[..., 1:] = np.where(act[:, None], 0.0, e).transpose(0, 2, 3, 1)
-                sol = np.linalg.solve(K, rhs)
-                w1, w2 = sol[..., 0], sol[..., 1:].transpose(0, 3, 1, 2)
-            else:
-                w1, w2 = c @ P_inv, e @ P_inv
+            bounded = act.any(-1)  # (B, n): joints whose solve needs the active bounds
+            sol = sol_free
+            if has_box and bounded.any():
+                sol = sol_free.copy()
+                ka = act[bounded]
+                K = np.where(ka[..., None], eye_h, P)
+                rhs = rhs_free[bounded].copy()
+                joint = np.nonzero(bounded)[1]
+                rhs[..., 0] = np.where(ka, np.where(up[bounded], hi[joint], lo[joint]), rhs[..., 0])
+                rhs[..., 1:] = np.where(ka[..., None], 0.0, rhs[..., 1:])
+                sol[bounded] = np.linalg.solve(K, rhs)
+            w1, w2 = sol[..., 0], sol[..., 1:].transpose(0, 3, 1, 2)
             s1 = (e * w1[:, None]).sum((2, 3))  # (B, m)
             S = np.einsum("brnh,bqnh->brq", e, w2)  # Schur complement of the rows
             if not has_box and m > 1:
@@ -161,7 +166,7 @@ class ChunkQP:
                 mu = _rows_dual(S, b_w - s1, singular)
                 w = w1 + np.einsum("bq,bqnh->bnh", mu, w2)
                 s_rows = s1 + np.einsum("brq,bq->br", S, mu)
-                changed = False
+                moving[:] = False
                 break
             stiff = np.diagonal(S, axis1=1, axis2=2)
             # A row stiffer than its slack (S_rr < 1/ρ) can only be met by moving far along
@@ -175,15 +180,15 @@ class ChunkQP:
             w = w1 + np.einsum("bq,bqnh->bnh", mu, w2)
             s_rows = s1 + np.einsum("brq,bq->br", S, mu)
             new_bar = np.where(bar, mu > 0, s_rows < b_w - bar_tol) & ~singular
-            changed = bool((new_bar != bar).any())
+            moving = (new_bar != bar).any(1)
             if has_box:
                 r = c + np.einsum("bq,bqnh->bnh", mu, e) - w @ P  # P is symmetric
                 new_up = np.where(up, r > -tol, w > hi + tol)
                 new_down = np.where(down, r < tol, w < lo - tol)
-                changed = changed or bool((new_up != up).any() or (new_down != down).any())
+                moving |= (new_up != up).any((1, 2)) | (new_down != down).any((1, 2))
                 up, down = new_up, new_down
             bar = new_bar
-            if not changed:
+            if not moving.any():
                 break
         y = (w @ T.T + offset).transpose(0, 2, 1)
         status = np.full(B, OPTIMAL, dtype=np.int64)
@@ -191,9 +196,9 @@ class ChunkQP:
         violated = (a4 * y[:, None]).sum((2, 3)) < bb - tol * (1 + np.abs(bb))
         status[(singular & violated).any(1)] = SINGULAR
         slack = np.where(relaxed, np.maximum(b_w - s_rows, 0.0), 0.0).max(1)
-        if changed:
-            status[status == OPTIMAL] = MAX_ITER
-            rows = status == MAX_ITER
+        if moving.any():  # the active-set iteration cycled on these samples
+            rows = moving & (status == OPTIMAL)
+            status[rows] = MAX_ITER
             y, mu = self._fallback(y, mu, rows, P, T, c, e, b_w, lo, hi, offset)
         to = lambda x: torch.from_numpy(np.ascontiguousarray(x)).to(y0)  # noqa: E731
         mu_out = mu[:, 0] if single else mu
