@@ -187,14 +187,16 @@ class CBFFM(SamplerCallback):
             if self.recovery == "finite_time":
                 left = ctx.num_steps - ctx.step
                 target = torch.where(recovering, torch.maximum(target, h + (self.margin - h) / left), target)
-            tol = 1e-9 * (1 + target.abs())
+            # Cuts aim a hair above the target: for a concave h the linearisation over-estimates
+            # h, and the small lift absorbs that once the iterates are close.
+            lift = 1e-7 * (1 + target.abs())
             y, h_y, g_y = y0, *self.chunk_h_and_grad(y0, kin)
             rows_a, rows_b = [], []
             for _ in range(self.sqp_iters):
                 # Cutting planes: keep every linearisation, so a soft-min that switches
                 # waypoints between iterates keeps the earlier ones satisfied.
                 rows_a.append(g_y)
-                rows_b.append(target - h_y + (g_y * y).flatten(1).sum(1))
+                rows_b.append(target + lift - h_y + (g_y * y).flatten(1).sum(1))
                 if len(rows_a) == 1:
                     result, dt_solve = self._solve(y0, rows_a[0], rows_b[0], dtau, start)
                 else:
@@ -204,7 +206,7 @@ class CBFFM(SamplerCallback):
                 solve_s += dt_solve
                 y = result.y
                 h_y, g_y = self.chunk_h_and_grad(y, kin)
-                if bool((h_y >= target - tol).all()):
+                if bool((h_y >= target).all()):
                     break
             residual = torch.relu(target - h_y)
         self._relaxed += (result.status == RELAXED).long()

@@ -64,6 +64,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
     default_backend()  # before mujoco is first imported
     import mujoco
+
     from barrierflow.config import load_recipe
     from barrierflow.sim.collect import make_env
     from barrierflow.sim.experts import make_expert

@@ -10,6 +10,7 @@ from typing import Any
 import torch
 
 H, STEPS, TAU_S = 24, 10, 0.5
+SMOOTHING = 1e-2  # λ of eq_fm_cbf_const (robot dt = 1/30 s): keeps corrected chunks smooth
 SPHERE_C, SPHERE_R, WALL_Y = (0.0, 2.0), 0.5, 2.6
 
 
@@ -39,7 +40,7 @@ def simulate(batch: int, steps: int, seed: int) -> dict[str, Any]:
     from barrierflow.bench._flows import concentrated_velocity
     from barrierflow.flow import Sampler
     from barrierflow.kinematics import PointKinematics
-    from barrierflow.plugins import CBFFM, SphereBarrier, WallBarrier
+    from barrierflow.plugins import CBFFM, Smoothing, SphereBarrier, WallBarrier
 
     gen = torch.Generator().manual_seed(seed)
     kin = PointKinematics(2)
@@ -47,7 +48,7 @@ def simulate(batch: int, steps: int, seed: int) -> dict[str, Any]:
     x1 = targets(batch, gen)
     z0 = torch.randn(batch, H, 2, generator=gen, dtype=torch.float64)
     cb = CBFFM(barriers, kin, alpha=min(5.0, 0.9 * steps), kappa=200.0, tau_s=TAU_S,
-               condition="discrete", recovery="finite_time", sqp_iters=20, margin=1e-3)
+               condition="discrete", recovery="finite_time", terms=[Smoothing(SMOOTHING, 1.0 / 30.0)])
     out: dict[str, Any] = {}
     for name, callbacks in (("unfiltered", []), ("cbf_fm", [cb])):
         sampler = Sampler(concentrated_velocity, steps, callbacks=callbacks, chunk_shape=(H, 2))
