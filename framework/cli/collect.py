@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from barrierflow.cli.common import add_overrides
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``collect`` sub-command."""
@@ -19,14 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="dataset directory (LeRobot root)")
     p.add_argument("--overwrite", action="store_true", help="replace a non-empty --out")
     p.add_argument("--resume", action="store_true", help="append to the dataset in --out")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a recipe value, e.g. env.image_size=[128,128]",
-    )
+    add_overrides(p, "env.image_size=[128,128]")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=run)

@@ -24,6 +24,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from barrierflow.cli.common import add_overrides
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``fit`` sub-command."""
@@ -34,14 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("recipe", help="recipe name in recipes/ or a YAML path")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a recipe value, e.g. train.steps=500 (repeatable)",
-    )
+    add_overrides(p, "train.steps=500")
     p.add_argument("--dataset", help="LeRobotDataset root (overrides train.dataset)")
     p.add_argument("--out", help="output directory (default: runs/<recipe name>)")
     p.add_argument("--devices", type=int, help="processes for DDP (overrides train.devices)")

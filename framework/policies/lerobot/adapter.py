@@ -128,7 +128,13 @@ class LeRobotFlowPolicy:
     def _denoise(
         self, condition: PrefixCondition, x_t: torch.Tensor, t: torch.Tensor
     ) -> torch.Tensor:
-        raise NotImplementedError
+        """LeRobot's own ``denoise_step`` on the cached prefix (π0 adds the state)."""
+        return self.policy.model.denoise_step(
+            prefix_pad_masks=condition.prefix_pad_masks,
+            past_key_values=condition.past_key_values,
+            x_t=x_t,
+            timestep=t,
+        )
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(chunk_shape={self.chunk_shape}, {self.action_space})"
@@ -186,16 +192,6 @@ class PI05FlowPolicy(LeRobotFlowPolicy):
         pad_masks, cache = _paligemma_prefix(self.policy.model, images, img_masks, tokens, masks)
         return PrefixCondition(pad_masks, cache, batch=batch)
 
-    def _denoise(
-        self, condition: PrefixCondition, x_t: torch.Tensor, t: torch.Tensor
-    ) -> torch.Tensor:
-        return self.policy.model.denoise_step(
-            prefix_pad_masks=condition.prefix_pad_masks,
-            past_key_values=condition.past_key_values,
-            x_t=x_t,
-            timestep=t,
-        )
-
 
 class SmolVLAFlowPolicy(LeRobotFlowPolicy):
     """SmolVLA: state in the prefix; ``denoise_step`` crops the cache back to the prefix itself."""
@@ -231,15 +227,6 @@ class SmolVLAFlowPolicy(LeRobotFlowPolicy):
         )
         return PrefixCondition(pad_masks, cache, batch=batch)
 
-    def _denoise(
-        self, condition: PrefixCondition, x_t: torch.Tensor, t: torch.Tensor
-    ) -> torch.Tensor:
-        return self.policy.model.denoise_step(
-            prefix_pad_masks=condition.prefix_pad_masks,
-            past_key_values=condition.past_key_values,
-            x_t=x_t,
-            timestep=t,
-        )
 
 
 ADAPTERS: dict[str, type[LeRobotFlowPolicy]] = {
