@@ -86,7 +86,7 @@ class ChunkQP:
         vmin: torch.Tensor | None = None,
         vmax: torch.Tensor | None = None,
         relax_weight: float = 1e8,
-        max_iter: int = 30,
+        max_iter: int = 60,
         tol: float = 1e-10,
     ) -> None:
         self.dt = float(dt)
@@ -94,6 +94,7 @@ class ChunkQP:
         self.set_box(vmin, vmax)
         self.relax_weight = float(relax_weight)
         self.max_iter = max_iter
+        self.pdas_iters = 8  # plain primal-dual updates before the anti-cycling rule
         self.tol = tol
 
     def set_box(self, vmin: torch.Tensor | np.ndarray | None, vmax: torch.Tensor | np.ndarray | None) -> None:
@@ -110,6 +111,7 @@ class ChunkQP:
         dtau: float,
         start: torch.Tensor | None = None,
         warm_start: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+        primal: bool = False,
     ) -> QPResult:
         """Solve for y given y0 (B, H, n) and barrier rows ``a`` (B, H, n) or (B, m, H, n),
         ``b`` (B,) or (B, m); ``start`` (B, n) anchors the first velocity to the robot state.
@@ -141,23 +143,20 @@ class ChunkQP:
         up, down, bar = self._initial_active(warm_start, B, n, H, m, has_box)
         tol = self.tol * (1.0 + float(np.abs(c).max()))
         bar_tol = tol * (1 + np.abs(b_w))
-        eye_h, eye_m = np.eye(H), np.eye(m)
+        eye_m = np.eye(m)
         rhs_free = np.concatenate([c[..., None], e.transpose(0, 2, 3, 1)], axis=-1)  # (B, n, H, 1+m)
         sol_free = P_inv @ rhs_free  # the solve of every joint without active bounds
         moving = np.ones(B, dtype=bool)
-        for iteration in range(1, self.max_iter + 1):  # noqa: B007 (reported after the loop)
+        handoff = None
+        for iteration in range(1, self.max_iter + 1):
             act = up | down
             bounded = act.any(-1)  # (B, n): joints whose solve needs the active bounds
             sol = sol_free
             if has_box and bounded.any():
                 sol = sol_free.copy()
-                ka = act[bounded]
-                K = np.where(ka[..., None], eye_h, P)
-                rhs = rhs_free[bounded].copy()
-                joint = np.nonzero(bounded)[1]
-                rhs[..., 0] = np.where(ka, np.where(up[bounded], hi[joint], lo[joint]), rhs[..., 0])
-                rhs[..., 1:] = np.where(ka[..., None], 0.0, rhs[..., 1:])
-                sol[bounded] = np.linalg.solve(K, rhs)
+                sol[bounded] = self._with_active_bounds(
+                    act[bounded], np.where(up, hi, lo)[bounded], sol_free[bounded], P_inv
+                )
             w1, w2 = sol[..., 0], sol[..., 1:].transpose(0, 3, 1, 2)
             s1 = (e * w1[:, None]).sum((2, 3))  # (B, m)
             S = np.einsum("brnh,bqnh->brq", e, w2)  # Schur complement of the rows
@@ -174,9 +173,12 @@ class ChunkQP:
             relaxed |= bar & (stiff < soft_weight) & ~singular
             use = bar & ~singular
             reg = np.where(relaxed, soft_weight, 1e-13 * (1 + stiff))
-            M = np.where(use[:, :, None] & use[:, None, :], S, 0.0) + eye_m * np.where(use, reg, 1.0)[:, None, :]
-            mu = np.linalg.solve(M, np.where(use, b_w - s1, 0.0)[..., None])[..., 0]
-            mu = np.where(use, mu, 0.0)
+            if m == 1:
+                mu = np.where(use, (b_w - s1) / np.where(use, S[:, :, 0] + reg, 1.0), 0.0)
+            else:
+                M = np.where(use[:, :, None] & use[:, None, :], S, 0.0) + eye_m * np.where(use, reg, 1.0)[:, None, :]
+                mu = np.linalg.solve(M, np.where(use, b_w - s1, 0.0)[..., None])[..., 0]
+                mu = np.where(use, mu, 0.0)
             w = w1 + np.einsum("bq,bqnh->bnh", mu, w2)
             s_rows = s1 + np.einsum("brq,bq->br", S, mu)
             new_bar = np.where(bar, mu > 0, s_rows < b_w - bar_tol) & ~singular
@@ -185,10 +187,15 @@ class ChunkQP:
                 r = c + np.einsum("bq,bqnh->bnh", mu, e) - w @ P  # P is symmetric
                 new_up = np.where(up, r > -tol, w > hi + tol)
                 new_down = np.where(down, r < tol, w < lo - tol)
+                if iteration > self.pdas_iters or primal:
+                    new_up, new_down = _primal_rule(up, down, new_up, new_down, r, tol)
                 moving |= (new_up != up).any((1, 2)) | (new_down != down).any((1, 2))
                 up, down = new_up, new_down
             bar = new_bar
             if not moving.any():
+                break
+            if iteration == self.pdas_iters and not primal and 2 * moving.sum() < B:
+                handoff = moving  # few samples left: finish them alone with the anti-cycling rule
                 break
         y = (w @ T.T + offset).transpose(0, 2, 1)
         status = np.full(B, OPTIMAL, dtype=np.int64)
@@ -196,13 +203,54 @@ class ChunkQP:
         violated = (a4 * y[:, None]).sum((2, 3)) < bb - tol * (1 + np.abs(bb))
         status[(singular & violated).any(1)] = SINGULAR
         slack = np.where(relaxed, np.maximum(b_w - s_rows, 0.0), 0.0).max(1)
-        if moving.any():  # the active-set iteration cycled on these samples
+        if handoff is None and moving.any():  # the active-set iteration cycled on these samples
             rows = moving & (status == OPTIMAL)
             status[rows] = MAX_ITER
             y, mu = self._fallback(y, mu, rows, P, T, c, e, b_w, lo, hi, offset)
         to = lambda x: torch.from_numpy(np.ascontiguousarray(x)).to(y0)  # noqa: E731
-        mu_out = mu[:, 0] if single else mu
-        return QPResult(to(y), to(mu_out), torch.from_numpy(status), to(slack), iteration, (up, down, bar))
+        result = QPResult(to(y), to(mu), torch.from_numpy(status), to(slack), iteration, (up, down, bar))
+        if handoff is not None:
+            self._finish_subset(result, handoff, y0, a, b, dtau, start)
+        if single:
+            result.mu = result.mu[:, 0]
+        return result
+
+    def _finish_subset(self, result: QPResult, moving: np.ndarray, y0, a, b, dtau, start) -> None:
+        """Re-solve the still-moving samples from their current active sets; merge in place."""
+        idx = np.flatnonzero(moving)
+        t_idx = torch.from_numpy(idx)
+        sub = self.solve(
+            y0[t_idx], a[t_idx], b[t_idx], dtau,
+            start=None if start is None else start[t_idx],
+            warm_start=tuple(x[idx] for x in result.active), primal=True,
+        )
+        result.y[t_idx], result.status[t_idx], result.slack[t_idx] = sub.y, sub.status, sub.slack
+        result.mu[t_idx] = sub.mu.reshape(len(idx), -1)
+        for full, part in zip(result.active, sub.active, strict=True):
+            full[idx] = part
+        result.iterations += sub.iterations
+
+    @staticmethod
+    def _with_active_bounds(active: np.ndarray, bound: np.ndarray, free: np.ndarray, P_inv: np.ndarray) -> np.ndarray:
+        """Solutions with the active bounds held, from the unbounded ones (rows: joints).
+
+        With w = P⁻¹(r + E_A ν), holding w_A at its bounds needs (P⁻¹)_AA ν = bound − (P⁻¹r)_A:
+        a system as small as the active set (padded to the largest one), not H × H.
+        """
+        count = active.sum(-1)
+        kmax = int(count.max())
+        order = np.argsort(~active, axis=-1, kind="stable")[:, :kmax]  # active positions first
+        valid = np.arange(kmax)[None, :] < count[:, None]
+        target = np.zeros((active.shape[0], kmax, free.shape[-1]))
+        target[..., 0] = np.take_along_axis(bound, order, axis=-1)
+        resid = np.where(valid[..., None], target - np.take_along_axis(free, order[..., None], axis=1), 0.0)
+        G = P_inv[order[:, :, None], order[:, None, :]]
+        G = np.where(valid[:, :, None] & valid[:, None, :], G, np.eye(kmax))
+        nu = np.where(valid[..., None], np.linalg.solve(G, resid), 0.0)
+        out = free + P_inv[:, order].transpose(1, 0, 2) @ nu
+        out[..., 0] = np.where(active, bound, out[..., 0])  # held exactly, not up to round-off
+        out[..., 1:] = np.where(active[..., None], 0.0, out[..., 1:])
+        return out
 
     @staticmethod
     def _initial_active(warm_start, B: int, n: int, H: int, m: int, has_box: bool):
@@ -252,6 +300,20 @@ class ChunkQP:
             best = np.where(e > 0, e * hi, e * lo)
         best = np.where(e == 0, 0.0, best)
         return best.sum((2, 3)) < b - 1e-9 * (1 + np.abs(b))
+
+
+def _primal_rule(up, down, new_up, new_down, r, tol):
+    """Anti-cycling after the primal-dual phase: a sample that adds bounds releases none, and
+    one that adds none releases only its worst-signed multiplier (primal active-set steps)."""
+    adding = ((new_up & ~up) | (new_down & ~down)).any((1, 2))
+    score = np.where(up, -r, np.where(down, r, -np.inf)).reshape(r.shape[0], -1)
+    worst = score.argmax(1)
+    release = np.zeros_like(score, dtype=bool)
+    release[np.arange(r.shape[0]), worst] = (score.max(1) > tol) & ~adding
+    release = release.reshape(up.shape)
+    keep_up = (up & ~release) | (new_up & ~up)
+    keep_down = (down & ~release) | (new_down & ~down)
+    return keep_up, keep_down
 
 
 def _rows_dual(S: np.ndarray, gap: np.ndarray, singular: np.ndarray) -> np.ndarray:
