@@ -4,12 +4,17 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import os
 import sys
 from collections.abc import Sequence
 
 # MuJoCo picks its GL backend at first import: default to headless EGL before anything loads it.
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+# LeRobot warns, with a long traceback, when torchcodec cannot load FFmpeg; barrierflow stores
+# images as PNG by default and LeRobot falls back to pyav for videos, so keep the console clean.
+logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
 
 # sub-command name -> module under barrierflow.cli exposing ``register(subparsers)``;
 # each module's register() adds its parser and sets ``func`` (args -> exit code).
@@ -19,6 +24,7 @@ COMMANDS: dict[str, str] = {
     "bench": "barrierflow.cli.bench",
     "collect": "barrierflow.cli.collect",
     "fit": "barrierflow.cli.fit",
+    "eval": "barrierflow.cli.eval",
     "logs": "barrierflow.cli.logs",
 }
 
