@@ -23,6 +23,7 @@ safety:
   kappa: 500.0        # h in metres: ln(H)/κ ≈ 5 mm of margin
   tau_s: 0.5
   condition: discrete
+  inflate: 0.015       # metres added to the barriers for the filter only: covers tracking error
   barriers:
     - {type: wall, normal: [-1.0, 0.0, 0.0], offset: -0.18, frame: tool}
 policy:

@@ -26,6 +26,7 @@ safety:
   kappa: 10000.0      # h is in m² for the sphere (r² ≈ 0.005): keep ln(H)/κ ≪ r²
   tau_s: 0.5
   condition: discrete
+  inflate: 0.015       # metres added to the barriers for the filter only: covers tracking error
   barriers:
     - {type: sphere, center: [0.22, 0.0, 0.03], radius: 0.07, frame: gripperframe}
 policy:

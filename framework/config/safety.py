@@ -18,6 +18,9 @@ class SafetyConfig:
     ``condition: discrete`` is the default because the recipes sample with 10 Euler steps,
     where the paper's continuous condition does not bound h after the large final jumps of a
     concentrated policy (see the README). ``dt`` is the robot's control period for E2E-CBF.
+    ``inflate`` (metres) enlarges the built-in barriers for the filter only — spheres by a
+    larger radius, walls by a shifted offset — so that a position controller's tracking error
+    does not carry the executed arm across the true boundary the simulator measures.
     """
 
     method: Literal["none", "cbf_fm", "e2e_cbf"] = "cbf_fm"
@@ -28,10 +31,13 @@ class SafetyConfig:
     recovery: Literal["none", "finite_time"] = "finite_time"
     margin: float = 0.0
     dt: float = 1.0 / 30.0
+    inflate: float = 0.0
     barriers: list[dict[str, Any]] = field(default_factory=list)
     terms: list[dict[str, Any]] = field(default_factory=list)
 
     def validate(self) -> None:
+        if self.inflate < 0:
+            raise ConfigError(f"safety.inflate: must be >= 0 (metres), got {self.inflate}")
         for key in ("alpha", "kappa", "dt"):
             if getattr(self, key) <= 0:
                 raise ConfigError(f"safety.{key}: must be > 0, got {getattr(self, key)}")
@@ -52,7 +58,7 @@ class SafetyConfig:
 
         if self.method == "none":
             return None
-        barriers = [build_plugin(spec) for spec in self.barriers]
+        barriers = [build_plugin(self._inflated(spec)) for spec in self.barriers]
         if self.method == "e2e_cbf":
             return load_plugin("e2e_cbf")(barriers, kinematics, alpha=self.alpha, dt=self.dt, kappa=self.kappa)
         return load_plugin("cbf_fm")(
@@ -66,3 +72,13 @@ class SafetyConfig:
             recovery=self.recovery,
             margin=self.margin,
         )
+
+    def _inflated(self, spec: dict[str, Any]) -> dict[str, Any]:
+        """A built-in barrier spec enlarged by ``inflate`` (other plugins are left as they are)."""
+        if not self.inflate:
+            return spec
+        if spec["type"] == "sphere":
+            return {**spec, "radius": spec["radius"] + self.inflate}
+        if spec["type"] == "wall":  # h = ⟨n̂, p⟩ − d with a unit normal: move the plane by inflate
+            return {**spec, "offset": spec.get("offset", 0.0) + self.inflate}
+        return spec

@@ -2,6 +2,7 @@
 
 import mujoco
 import numpy as np
+import pytest
 import torch
 
 from barrierflow.config import load_recipe
@@ -51,3 +52,20 @@ def test_so101_recipe_keeps_the_gripper_out_of_the_zone():
     for b in range(chunk.shape[0]):
         hs = [mujoco_h(chunk[b, i].numpy()) for i in range(H)]
         assert min(hs) >= -1e-9, (b, min(hs))
+
+
+def test_inflate_enlarges_the_filter_barriers_only():
+    from barrierflow.config.safety import SafetyConfig
+    from barrierflow.kinematics import PointKinematics
+
+    cfg = SafetyConfig(
+        inflate=0.02,
+        barriers=[
+            {"type": "sphere", "center": [0.0, 0.0, 0.0], "radius": 0.1},
+            {"type": "wall", "normal": [0.0, 0.0, 1.0], "offset": 0.05},
+        ],
+    )
+    cb = cfg.build(PointKinematics(3))
+    sphere, wall = cb.barriers
+    assert sphere.radius == pytest.approx(0.12) and float(wall.offset) == pytest.approx(0.07)
+    assert cfg.barriers[0]["radius"] == 0.1  # the recipe (and the simulator's measurement) keep the truth
