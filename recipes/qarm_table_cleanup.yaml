@@ -26,6 +26,9 @@ safety:
   inflate: 0.015       # metres added to the barriers for the filter only: covers tracking error
   barriers:
     - {type: wall, normal: [-1.0, 0.0, 0.0], offset: -0.18, frame: tool}
+  terms:               # eq_fm_cbf_const: smooth, speed-limited chunks the arm can track (units of the action)
+    - {type: smoothing, weight: 1.0, dt: 0.0333333}
+    - {type: velocity_box, vmin: [-2.0, -2.0, -2.0, -2.0, -3.0], vmax: [2.0, 2.0, 2.0, 2.0, 3.0], dt: 0.0333333, from_state: true}
 policy:
   type: native          # or pi0 / pi05 / smolvla (+ pretrained_path, tokenizer_path)
   chunk_size: 10

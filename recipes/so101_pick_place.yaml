@@ -29,6 +29,9 @@ safety:
   inflate: 0.015       # metres added to the barriers for the filter only: covers tracking error
   barriers:
     - {type: sphere, center: [0.22, 0.0, 0.03], radius: 0.07, frame: gripperframe}
+  terms:               # eq_fm_cbf_const: smooth, speed-limited chunks the arm can track (units of the action)
+    - {type: smoothing, weight: 1.0, dt: 0.0333333}
+    - {type: velocity_box, vmin: [-120, -120, -120, -120, -120, -300], vmax: [120, 120, 120, 120, 120, 300], dt: 0.0333333, from_state: true}
 policy:
   type: native          # or pi0 / pi05 / smolvla (+ pretrained_path, tokenizer_path)
   chunk_size: 10

@@ -1,5 +1,7 @@
 """A recipe's safety section on the real SO-101 model, checked with MuJoCo's own site positions."""
 
+import dataclasses
+
 import mujoco
 import numpy as np
 import pytest
@@ -15,8 +17,12 @@ def test_so101_recipe_keeps_the_gripper_out_of_the_zone():
     recipe = load_recipe("so101_pick_place")
     robot = get_robot("so101")
     kin = robot.kinematics()
-    safety = recipe.safety.build(kin)
-    assert isinstance(safety, CBFFM) and safety.condition == "discrete"
+    assert recipe.safety.condition == "discrete"
+    # filtering from τ = 0: the noise starts around the (safe) robot state, the flow pulls it in;
+    # the recipe's smoothing is kept, its velocity box is tested on its own elsewhere
+    terms = [t for t in recipe.safety.terms if t["type"] != "velocity_box"]
+    safety = dataclasses.replace(recipe.safety, tau_s=0.0, terms=terms).build(kin)
+    assert isinstance(safety, CBFFM) and safety.smoothing is not None
     sphere = recipe.safety.barriers[0]
     centre, radius = np.array(sphere["center"]), sphere["radius"]
 
@@ -32,8 +38,12 @@ def test_so101_recipe_keeps_the_gripper_out_of_the_zone():
     def concentrated(z, tau, c):
         return (target - z) / (1 - tau.view(-1, 1, 1)).clamp_min(1e-3)
 
-    z0 = torch.randn(8, H, 6, generator=gen, dtype=torch.float64) * 20.0
-    chunk, trace = Sampler(concentrated, 10, callbacks=[safety]).sample(z0=z0)
+    # the robot starts a few centimetres outside the zone, close to the target
+    near = ((dist > radius + 0.03) & (dist < radius + 0.06)).nonzero()[:, 0]
+    start = candidates[near[(candidates[near, 0] - inside).norm(dim=-1).argmin()], 0]
+    z0 = start + torch.randn(8, H, 6, generator=gen, dtype=torch.float64) * 5.0
+    state = start.expand(8, 6).clone()
+    chunk, trace = Sampler(concentrated, 10, callbacks=[safety]).sample(z0=z0, robot_state=state)
 
     model = mujoco.MjModel.from_xml_path(str(robot.mjcf))
     data = mujoco.MjData(model)
@@ -47,8 +57,7 @@ def test_so101_recipe_keeps_the_gripper_out_of_the_zone():
         return float(((data.site_xpos[site] - centre) ** 2).sum() - radius**2)
 
     assert mujoco_h(target[0].numpy()) < 0  # the unfiltered chunk ends inside the zone
-    started_safe = trace.summary["h_tau_s"] >= 0
-    assert started_safe.any() or safety.recovery == "finite_time"
+    assert (trace.summary["cbf_relaxed_steps"] == 0).all()
     for b in range(chunk.shape[0]):
         hs = [mujoco_h(chunk[b, i].numpy()) for i in range(H)]
         assert min(hs) >= -1e-9, (b, min(hs))
