@@ -37,6 +37,8 @@ class ActionSpace:
             raise ValueError(f"policy_dim={policy_dim}: must be >= the physical dim {self.dim}")
         self.scale = scale
         self.shift = shift
+        self.is_identity = bool((scale == 1).all() and (shift == 0).all()) and self.policy_dim == self.dim
+        self._cache: dict[tuple[torch.dtype, torch.device], tuple[torch.Tensor, torch.Tensor]] = {}
 
     @classmethod
     def identity(cls, dim: int) -> ActionSpace:
@@ -68,7 +70,10 @@ class ActionSpace:
         raise ValueError(f"mode={mode!r}: expected IDENTITY, MEAN_STD, MIN_MAX or QUANTILES")
 
     def _cast(self, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.scale.to(like), self.shift.to(like)
+        key = (like.dtype, like.device)
+        if key not in self._cache:
+            self._cache[key] = (self.scale.to(like), self.shift.to(like))
+        return self._cache[key]
 
     def _check(self, x: torch.Tensor, name: str) -> None:
         if x.shape[-1] != self.policy_dim:
@@ -79,17 +84,19 @@ class ActionSpace:
     def to_physical(self, z: torch.Tensor) -> torch.Tensor:
         """Policy-space chunk → physical units (padding dropped)."""
         self._check(z, "z")
+        if self.is_identity:
+            return z
         scale, shift = self._cast(z)
         return z[..., : self.dim] * scale + shift
 
     def velocity_to_physical(self, v: torch.Tensor) -> torch.Tensor:
         """Policy-space velocity or correction → physical units (chain rule: scale only)."""
         self._check(v, "v")
-        return v[..., : self.dim] * self._cast(v)[0]
+        return v if self.is_identity else v[..., : self.dim] * self._cast(v)[0]
 
     def velocity_from_physical(self, dq: torch.Tensor) -> torch.Tensor:
         """Physical velocity/correction → policy space, zero on padding dimensions."""
-        return _pad(dq / self._cast(dq)[0], self.policy_dim)
+        return dq if self.is_identity else _pad(dq / self._cast(dq)[0], self.policy_dim)
 
     def from_physical(self, q: torch.Tensor) -> torch.Tensor:
         """Physical chunk → policy space (padding filled with zeros)."""
