@@ -170,48 +170,16 @@ class CBFFM(SamplerCallback):
             self._h_tau_s = h
         self._active_steps += 1
         dq = space.velocity_to_physical(ctx.v).to(torch.float64)
-        dtau = ctx.dtau
-        y0 = q + dq * dtau
+        y0 = q + dq * ctx.dtau
         recovering = (h < 0) if self.recovery == "finite_time" else torch.zeros_like(h, dtype=torch.bool)
         start = ctx.robot_state.to(torch.float64) if self.box is not None and self.box.from_state else None
-        solve_s = 0.0
         if self.condition == "continuous":
-            rate = -self.alpha * h
-            if self.recovery == "finite_time":
-                rate = torch.where(recovering, torch.maximum(rate, (self.margin - h) / max(1.0 - ctx.tau, dtau)), rate)
-            b = (grad * q).flatten(1).sum(1) + rate * dtau
-            result, solve_s = self._solve(y0, grad, b, dtau, start)
-            y, target, residual = result.y, None, None
+            result, y, residual, solve_s = self._continuous_step(ctx, q, h, grad, y0, recovering, start)
         else:
-            target = (1.0 - self.alpha * dtau) * h
-            if self.recovery == "finite_time":
-                left = ctx.num_steps - ctx.step
-                target = torch.where(recovering, torch.maximum(target, h + (self.margin - h) / left), target)
-            # Cuts aim a hair above the target: for a concave h the linearisation over-estimates
-            # h, and the small lift absorbs that once the iterates are close.
-            lift = 1e-7 * (1 + target.abs())
-            y, h_y, g_y = y0, *self.chunk_h_and_grad(y0, kin)
-            rows_a, rows_b = [], []
-            for _ in range(self.sqp_iters):
-                # Cutting planes: keep every linearisation, so a soft-min that switches
-                # waypoints between iterates keeps the earlier ones satisfied.
-                rows_a.append(g_y)
-                rows_b.append(target + lift - h_y + (g_y * y).flatten(1).sum(1))
-                if len(rows_a) == 1:
-                    result, dt_solve = self._solve(y0, rows_a[0], rows_b[0], dtau, start)
-                else:
-                    result, dt_solve = self._solve(
-                        y0, torch.stack(rows_a, 1), torch.stack(rows_b, 1), dtau, start
-                    )
-                solve_s += dt_solve
-                y = result.y
-                h_y, g_y = self.chunk_h_and_grad(y, kin)
-                if bool((h_y >= target).all()):
-                    break
-            residual = torch.relu(target - h_y)
+            result, y, residual, solve_s = self._discrete_step(ctx, kin, h, y0, recovering, start)
         self._relaxed += (result.status == RELAXED).long()
         self._singular += (result.status == SINGULAR).long()
-        delta_phys = (y - y0) / dtau
+        delta_phys = (y - y0) / ctx.dtau
         ctx.trace.log("h", h)
         mu = result.mu if result.mu.dim() == 1 else result.mu.sum(1)
         ctx.trace.log("active", (mu > 0) | (delta_phys.flatten(1).abs().amax(1) > 0))
@@ -223,6 +191,43 @@ class CBFFM(SamplerCallback):
         if self.recovery == "finite_time":
             ctx.trace.log("cbf_recovering", recovering)
         return space.velocity_from_physical(delta_phys).to(ctx.v.dtype)
+
+    def _continuous_step(self, ctx, q, h, grad, y0, recovering, start):
+        """``eq_fm_cbf``: ∂h/∂z·(v + δ) ≥ −α h, one row at the current chunk."""
+        rate = -self.alpha * h
+        if self.recovery == "finite_time":
+            rate = torch.where(recovering, torch.maximum(rate, (self.margin - h) / max(1.0 - ctx.tau, ctx.dtau)), rate)
+        b = (grad * q).flatten(1).sum(1) + rate * ctx.dtau
+        result, solve_s = self._solve(y0, grad, b, ctx.dtau, start)
+        return result, result.y, None, solve_s
+
+    def _discrete_step(self, ctx, kin, h, y0, recovering, start):
+        """h(z_{k+1}) ≥ (1 − αΔτ) h(z_k) on the Euler iterate, by cutting planes from z + vΔτ."""
+        target = (1.0 - self.alpha * ctx.dtau) * h
+        if self.recovery == "finite_time":
+            left = ctx.num_steps - ctx.step
+            target = torch.where(recovering, torch.maximum(target, h + (self.margin - h) / left), target)
+        # Cuts aim a hair above the target: for a concave h the linearisation over-estimates
+        # h, and the small lift absorbs that once the iterates are close.
+        lift = 1e-7 * (1 + target.abs())
+        y, h_y, g_y = y0, *self.chunk_h_and_grad(y0, kin)
+        rows_a, rows_b = [], []
+        solve_s = 0.0
+        for _ in range(self.sqp_iters):
+            # Keep every linearisation, so a soft-min that switches waypoints between
+            # iterates keeps the earlier ones satisfied.
+            rows_a.append(g_y)
+            rows_b.append(target + lift - h_y + (g_y * y).flatten(1).sum(1))
+            if len(rows_a) == 1:
+                result, dt_solve = self._solve(y0, rows_a[0], rows_b[0], ctx.dtau, start)
+            else:
+                result, dt_solve = self._solve(y0, torch.stack(rows_a, 1), torch.stack(rows_b, 1), ctx.dtau, start)
+            solve_s += dt_solve
+            y = result.y
+            h_y, g_y = self.chunk_h_and_grad(y, kin)
+            if bool((h_y >= target).all()):
+                break
+        return result, y, torch.relu(target - h_y), solve_s
 
     def _track_decay(self, h_now: torch.Tensor, dtau: float) -> None:
         """Empirical worst-case decay rate M of h before τ_s (Theorem 3)."""
