@@ -65,6 +65,7 @@ def run_episode(
     sampler = Sampler(policy, steps, callbacks=callbacks)
     queue = FilteredActionQueue(safety) if mode == "e2e_cbf" else None
     obs, info = env.reset(seed=seed)
+    noise = torch.Generator().manual_seed(seed)  # the same noise draws under every safety mode
     task = info["task"]
     min_h, success, chunk_ms, n_steps = float(info["h_min"]), False, [], 0
     pending: list[torch.Tensor] = []
@@ -75,7 +76,9 @@ def run_episode(
             state = observation["observation.state"].double()[None]
             t0 = time.perf_counter()
             with torch.no_grad():
-                chunk, _ = sampler.sample(batch_size=1, observation=observation, robot_state=state)
+                chunk, _ = sampler.sample(
+                    batch_size=1, observation=observation, robot_state=state, generator=noise
+                )
             chunk = policy.action_space.to_physical(chunk.double())[0]
             chunk_ms.append((time.perf_counter() - t0) * 1e3)
             if queue is not None:
