@@ -14,7 +14,8 @@ from pathlib import Path
 
 from barrierflow.cli.common import add_overrides
 
-MODES = ("none", "cbf_fm", "e2e_cbf")
+MODES = ("none", "cbf_fm", "e2e_cbf", "cbf_fm+e2e")
+DEFAULT_MODES = ("none", "cbf_fm", "e2e_cbf")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -22,7 +23,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("run", help="a `barrierflow fit` output directory")
     p.add_argument("--episodes", type=int, default=10, help="episodes per safety mode (default 10)")
     p.add_argument("--seed", type=int, default=1000, help="first episode seed (training data used 0..)")
-    p.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES), help="safety modes to compare")
+    p.add_argument("--modes", nargs="+", choices=MODES, default=list(DEFAULT_MODES), help="safety modes to compare")
     p.add_argument("--lerobot-dir", help="a saved LeRobot policy directory (policy types pi0/pi05/smolvla)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -33,7 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from barrierflow.config import Recipe, from_dict
     from barrierflow.config.base import apply_overrides
-    from barrierflow.evaluation import evaluate, summarize
+    from barrierflow.evaluation import Safety, evaluate, summarize
     from barrierflow.evaluation.rollout import episode_dicts
     from barrierflow.sim.collect import make_env
     from barrierflow.sim.robots import get_robot
@@ -47,10 +48,13 @@ def run(args: argparse.Namespace) -> int:
     recipe = from_dict(Recipe, apply_overrides(json.loads(config.read_text()), args.overrides))
     policy = _load_policy(recipe, run_dir, args.lerobot_dir)
     kin = get_robot(recipe.env.robot).kinematics()
+    cbf = dataclasses.replace(recipe.safety, method="cbf_fm").build(kin)
+    e2e = dataclasses.replace(recipe.safety, method="e2e_cbf", dt=1.0 / recipe.env.fps).build(kin)
     safety = {
-        "none": None,
-        "cbf_fm": dataclasses.replace(recipe.safety, method="cbf_fm").build(kin),
-        "e2e_cbf": dataclasses.replace(recipe.safety, method="e2e_cbf", dt=1.0 / recipe.env.fps).build(kin),
+        "none": Safety([]),
+        "cbf_fm": Safety([cbf]),
+        "e2e_cbf": Safety([], e2e),
+        "cbf_fm+e2e": Safety([cbf], e2e),
     }
     env = make_env(recipe)
     n_action_steps = recipe.policy.n_action_steps or recipe.policy.chunk_size

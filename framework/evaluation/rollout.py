@@ -2,7 +2,8 @@
 action queue, safety measured by the simulator (MuJoCo's own site positions).
 
 Safety modes: ``none`` (the policy alone), ``cbf_fm`` (the recipe's CBF-FM callback inside the
-denoising loop) and ``e2e_cbf`` (the post-hoc filter on every executed action).
+denoising loop), ``e2e_cbf`` (the post-hoc filter on every executed action) and ``cbf_fm+e2e``
+(both: certified chunks, and each executed action filtered against the measured state).
 """
 
 from __future__ import annotations
@@ -16,7 +17,15 @@ import torch
 
 from barrierflow.flow import FlowPolicy, Sampler
 
-SafetyMode = Literal["none", "cbf_fm", "e2e_cbf"]
+SafetyMode = Literal["none", "cbf_fm", "e2e_cbf", "cbf_fm+e2e"]
+
+
+@dataclass
+class Safety:
+    """What a safety mode adds: sampler callbacks (CBF-FM) and/or an executed-action filter (E2E-CBF)."""
+
+    callbacks: list[Any]
+    action_filter: Any = None
 
 
 @dataclass
@@ -53,17 +62,16 @@ def run_episode(
     env: Any,
     policy: FlowPolicy,
     seed: int,
-    mode: SafetyMode,
-    safety: Any,
+    mode: str,
+    safety: Safety,
     n_action_steps: int,
     steps: int,
 ) -> EpisodeResult:
-    """One closed-loop episode; ``safety`` is the CBFFM callback or E2ECBF filter of ``mode``."""
+    """One closed-loop episode under ``safety`` (reported as ``mode``)."""
     from barrierflow.plugins import FilteredActionQueue
 
-    callbacks = [safety] if mode == "cbf_fm" else []
-    sampler = Sampler(policy, steps, callbacks=callbacks)
-    queue = FilteredActionQueue(safety) if mode == "e2e_cbf" else None
+    sampler = Sampler(policy, steps, callbacks=safety.callbacks)
+    queue = FilteredActionQueue(safety.action_filter) if safety.action_filter is not None else None
     obs, info = env.reset(seed=seed)
     noise = torch.Generator().manual_seed(seed)  # the same noise draws under every safety mode
     task = info["task"]
@@ -98,7 +106,7 @@ def run_episode(
 def evaluate(
     env: Any,
     policy: FlowPolicy,
-    safety_by_mode: dict[str, Any],
+    safety_by_mode: dict[str, Safety],
     seeds: list[int],
     n_action_steps: int,
     steps: int,

@@ -32,12 +32,14 @@ def run_dir(tmp_path_factory):
 
 def test_eval_compares_safety_modes_side_by_side(run_dir, capsys):
     run, _ = run_dir
-    args = ["eval", str(run), "--episodes", "1", "--no-progress", "--json", "--set", "env.max_episode_steps=12"]
+    modes = ["none", "cbf_fm", "e2e_cbf", "cbf_fm+e2e"]
+    args = ["eval", str(run), "--episodes", "1", "--no-progress", "--json", "--set", "env.max_episode_steps=12",
+            "--modes", *modes]
     assert main(args) == 0
     rows = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["rows"]
-    assert [r["mode"] for r in rows] == ["none", "cbf_fm", "e2e_cbf"]
+    assert [r["mode"] for r in rows] == modes
     saved = json.loads((run / "eval" / "results.json").read_text())
-    assert len(saved["episodes"]) == 3 and all(e["steps"] == 12 for e in saved["episodes"])
+    assert len(saved["episodes"]) == 4 and all(e["steps"] == 12 for e in saved["episodes"])
     assert (run / "eval" / "eval.png").stat().st_size > 0
 
 
