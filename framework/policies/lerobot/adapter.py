@@ -128,8 +128,10 @@ class LeRobotFlowPolicy:
     def _denoise(
         self, condition: PrefixCondition, x_t: torch.Tensor, t: torch.Tensor
     ) -> torch.Tensor:
-        """LeRobot's own ``denoise_step`` on the cached prefix (π0 adds the state)."""
+        """LeRobot's own ``denoise_step`` on the cached prefix (π0 also takes the state)."""
+        state = {} if condition.state is None else {"state": condition.state}
         return self.policy.model.denoise_step(
+            **state,
             prefix_pad_masks=condition.prefix_pad_masks,
             past_key_values=condition.past_key_values,
             x_t=x_t,
@@ -169,17 +171,6 @@ class PI0FlowPolicy(LeRobotFlowPolicy):
         pad_masks, cache = _paligemma_prefix(self.policy.model, images, img_masks, tokens, masks)
         return PrefixCondition(
             pad_masks, cache, state=self.policy.prepare_state(batch), batch=batch
-        )
-
-    def _denoise(
-        self, condition: PrefixCondition, x_t: torch.Tensor, t: torch.Tensor
-    ) -> torch.Tensor:
-        return self.policy.model.denoise_step(
-            state=condition.state,
-            prefix_pad_masks=condition.prefix_pad_masks,
-            past_key_values=condition.past_key_values,
-            x_t=x_t,
-            timestep=t,
         )
 
 
