@@ -15,7 +15,7 @@ dataset:
   episodes: 1500
   seed: 0
 policy:
-  type: native           # not used: the planner's settings are in `planner` below
+  type: planner          # the temporal U-Net planner (barrierflow.policies.planner)
   chunk_size: 384        # H, the plan's waypoints
   num_steps: 256         # Euler steps of the peers' setting; --set policy.num_steps=16 is the fast one
 train:

@@ -54,8 +54,7 @@ def _time_module(module: Any, data: Any, batch_size: int, steps: int, warmup: in
 
 def run(args: argparse.Namespace) -> dict:
     """Measure both policies on a scripted 12×12-image dataset made in a temp directory."""
-    from barrierflow.config.train import PolicyConfig
-    from barrierflow.policies.native import NativePolicyModule
+    from barrierflow.config.policy import policy_config_from_dict, policy_type
     from barrierflow.training.lerobot_data import CachedDataset, load_datasets, open_metadata
     from barrierflow.training.streaming import StreamedDataset
     from barrierflow.training.synthetic import make_reach_dataset
@@ -75,25 +74,21 @@ def run(args: argparse.Namespace) -> dict:
         make_reach_dataset(Path(tmp) / "ds", episodes=4, length=20)
         meta = open_metadata(Path(tmp) / "ds")
         torch.manual_seed(0)
-        native = NativePolicyModule.from_dataset(PolicyConfig(), meta)
+        native_type = policy_type("native")
+        native = native_type.build_module(native_type.config(), meta)
         data, _ = load_datasets(meta, native.delta_indices(), 0.0)
         result["native"] = _time_module(native, CachedDataset(data), bs, steps, warm)
         torch.manual_seed(0)
-        streamed = NativePolicyModule.from_dataset(PolicyConfig(), meta)
+        streamed = native_type.build_module(native_type.config(), meta)
         result["native_streamed"] = _time_module(
             streamed, StreamedDataset(meta, list(range(meta.total_episodes)), streamed.delta_indices()), bs, steps, warm
         )
         try:
-            from barrierflow.training.lerobot_data import lerobot_builder
-
-            build_policy_module = lerobot_builder()
-        except ImportError:
-            result["pi0_tiny"] = {
-                "skipped": "barrierflow.policies.lerobot.build_policy_module unavailable"
-            }
+            cfg = policy_config_from_dict({"type": "pi0", "chunk_size": 10, "overrides": {"tiny": True}})
+            pi0 = policy_type("pi0").build_module(cfg, meta)
+        except ImportError as err:
+            result["pi0_tiny"] = {"skipped": f"the LeRobot policies are unavailable ({err})"}
         else:
-            cfg = PolicyConfig(type="pi0", chunk_size=10, overrides={"tiny": True})
-            pi0 = build_policy_module(cfg, meta)
             data, _ = load_datasets(meta, pi0.delta_indices(), 0.0)
             result["pi0_tiny"] = _time_module(pi0, CachedDataset(data), bs, steps, warm)
     return result

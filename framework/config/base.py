@@ -41,6 +41,9 @@ def _coerce(value: Any, tp: Any, path: str) -> Any:
             raise ConfigError(f"{path}: expected one of {list(args)}, got {value!r}")
         return value
     if dataclasses.is_dataclass(tp):
+        parse = getattr(tp, "from_mapping", None)  # a section typed by one of its keys (policy.type)
+        if parse is not None:
+            return parse(value, path)
         if not isinstance(value, dict):
             raise ConfigError(f"{path}: expected a mapping for {tp.__name__}, got {value!r}")
         return from_dict(tp, value, path)

@@ -1,8 +1,8 @@
 """Recipes: YAML files under ``recipes/`` validated into a typed :class:`Recipe`.
 
-Sections: ``env`` (sim scene), ``dataset`` (collection), ``policy`` and ``train``
-(fitting), ``safety`` (the sampler's safety plugins). Each section's dataclass lives in
-its own module of this package.
+Sections: ``env`` (sim scene), ``dataset`` (collection), ``policy`` (typed by its
+``type``, see :mod:`barrierflow.config.policy`) and ``train`` (fitting), ``safety`` (the
+sampler's safety plugins). Each section's dataclass lives in its own module of this package.
 """
 
 from __future__ import annotations
@@ -15,8 +15,9 @@ import yaml
 
 from barrierflow.config.base import ConfigError, apply_overrides, from_dict
 from barrierflow.config.env import DatasetConfig, EnvConfig
+from barrierflow.config.policy import PolicyConfig, default_policy_config
 from barrierflow.config.safety import SafetyConfig
-from barrierflow.config.train import PolicyConfig, TrainConfig
+from barrierflow.config.train import TrainConfig
 
 RECIPES_DIR = Path(__file__).resolve().parents[2] / "recipes"
 
@@ -30,7 +31,7 @@ class Recipe:
     description: str = ""
     env: EnvConfig = field(default_factory=EnvConfig)
     dataset: DatasetConfig = field(default_factory=DatasetConfig)
-    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    policy: PolicyConfig = field(default_factory=default_policy_config)
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: dict[str, Any] = field(default_factory=dict)
     safety: SafetyConfig = field(default_factory=SafetyConfig)

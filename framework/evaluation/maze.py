@@ -154,10 +154,10 @@ def evaluate_maze(
     recipe: Any, checkpoint: str | Path, modes: list[str], episodes: int, seed: int, progress: bool = True
 ) -> dict[str, Any]:
     """Run every mode on trials ``seed … seed + episodes − 1``; returns rows and trials."""
+    from barrierflow.config.policy import policy_type
     from barrierflow.flow import Sampler
     from barrierflow.flow.inpaint import Inpaint
     from barrierflow.kinematics import PointKinematics
-    from barrierflow.policies.planner.module import load_planner
     from barrierflow.sim.maze import MazeWorld
 
     for mode in modes:
@@ -166,7 +166,7 @@ def evaluate_maze(
     if episodes < 1:
         raise ValueError(f"--episodes={episodes}: expected at least 1")
     settings = MazeSettings.from_recipe(recipe.eval)
-    policy = load_planner(checkpoint)
+    policy = policy_type(recipe.policy.type).load(recipe.policy, checkpoint)
     steps = recipe.policy.num_steps
     if recipe.policy.chunk_size != policy.info["horizon"]:
         raise ValueError(f"policy.chunk_size={recipe.policy.chunk_size}: the checkpoint {str(checkpoint)!r} plans "

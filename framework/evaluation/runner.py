@@ -44,16 +44,11 @@ class EvalSpec:
 
 
 def load_policy(recipe: Recipe, checkpoint: str | Path, lerobot_dir: str | None) -> Any:
-    """The FlowPolicy of a checkpoint: native from ``checkpoint``, LeRobot from ``lerobot_dir``."""
-    if recipe.policy.type == "native":
-        from barrierflow.policies.native.module import load_native_policy
+    """The FlowPolicy of a checkpoint through the policy registry: from the run's ``checkpoint``,
+    or from ``lerobot_dir`` for policies saved in LeRobot's own format."""
+    from barrierflow.config.policy import policy_type
 
-        return load_native_policy(Path(checkpoint))
-    if lerobot_dir is None:
-        raise ValueError(f"policy.type={recipe.policy.type!r}: pass --lerobot-dir with the saved LeRobot policy")
-    from barrierflow.policies import from_lerobot
-
-    return from_lerobot(lerobot_dir)
+    return policy_type(recipe.policy.type).load(recipe.policy, Path(checkpoint), lerobot_dir)
 
 
 @dataclass

@@ -195,11 +195,3 @@ def lerobot_items(dataset: Any) -> list[dict[str, Any]] | None:
         items.append(item)
     return items
 
-
-def lerobot_builder() -> Any:
-    """``build_policy_module`` of the LeRobot adapters (ImportError when unavailable)."""
-    try:
-        from barrierflow.policies.lerobot import build_policy_module
-    except ImportError:
-        from barrierflow.policies.lerobot.module import build_policy_module
-    return build_policy_module

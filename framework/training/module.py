@@ -18,7 +18,8 @@ Batch = dict[str, Any]
 
 @dataclass
 class OptimSettings:
-    """Hyper-parameters of the default AdamW + warmup/cosine schedule (set by ``fit``)."""
+    """Hyper-parameters of the default AdamW + warmup/cosine schedule. A module's own
+    (``module.optim``) are its defaults; ``fit`` passes the recipe's through the Trainer."""
 
     lr: float = 1e-4
     weight_decay: float = 0.0
@@ -49,7 +50,7 @@ class PolicyModule(nn.Module):
 
     Interface (stable): ``training_step(batch, step) -> {"loss": tensor, ...}``,
     ``validation_step(batch, step) -> {name: tensor}``,
-    ``configure_optimizers() -> (optimizer, scheduler | None)``, hooks ``on_*``,
+    ``configure_optimizers(settings) -> (optimizer, scheduler | None)``, hooks ``on_*``,
     ``delta_indices()`` (frame offsets the dataset must load, e.g. an action chunk),
     ``flow_policy()`` (a :class:`barrierflow.flow.FlowPolicy` for the Sampler) and
     ``hparams()`` (JSON saved with checkpoints). Parameters and buffers are saved through
@@ -70,9 +71,17 @@ class PolicyModule(nn.Module):
         """Metrics on one validation batch (default: the training loss under no_grad)."""
         return {k: v.detach() for k, v in self.training_step(batch, step).items()}
 
-    def configure_optimizers(self) -> tuple[torch.optim.Optimizer, Any]:
-        """AdamW with ``self.optim`` settings and a warmup/cosine ``LambdaLR``."""
-        s = self.optim
+    def configure_optimizers(self, settings: OptimSettings | None = None) -> tuple[torch.optim.Optimizer, Any]:
+        """AdamW and a warmup/cosine ``LambdaLR`` with ``settings`` (default: ``self.optim``).
+
+        Args:
+            settings: the run's optimiser settings (the Trainer's ``optim``), or None for the
+                module's own defaults.
+
+        Returns:
+            ``(optimizer, scheduler)``; the scheduler is stepped once per optimizer step.
+        """
+        s = settings or self.optim
         params = [p for p in self.parameters() if p.requires_grad]
         opt = torch.optim.AdamW(
             params, lr=s.lr, betas=tuple(s.betas), eps=s.eps, weight_decay=s.weight_decay

@@ -18,7 +18,7 @@ from barrierflow.training import checkpoint as ckpt
 from barrierflow.training import distributed
 from barrierflow.training.callbacks import Callback
 from barrierflow.training.data import ResumableBatchSampler
-from barrierflow.training.module import PolicyModule
+from barrierflow.training.module import OptimSettings, PolicyModule
 from barrierflow.training.serialize import rng_state, seed_everything, set_rng_state
 
 
@@ -40,7 +40,9 @@ class Trainer:
     ``batch_size`` per process. ``precision="bf16"`` runs steps under autocast.
     ``checkpoint_every``/``val_every`` are step cadences (0 disables); a checkpoint is
     also written at the end. With ``WORLD_SIZE > 1`` in the environment (torchrun or
-    :func:`barrierflow.training.distributed.spawn`) the module is wrapped in DDP.
+    :func:`barrierflow.training.distributed.spawn`) the module is wrapped in DDP. ``optim``
+    (the run's optimiser settings) is passed to ``module.configure_optimizers``; None keeps the
+    module's own ``module.optim``.
     """
 
     def __init__(
@@ -61,6 +63,7 @@ class Trainer:
         seed: int = 0,
         num_workers: int = 0,
         device: str | torch.device | None = None,
+        optim: OptimSettings | None = None,
     ) -> None:
         if precision not in ("fp32", "bf16"):
             raise ValueError(f"precision={precision!r}: expected 'fp32' or 'bf16'")
@@ -77,6 +80,7 @@ class Trainer:
         self.callbacks = list(callbacks)
         self.logger, self.log_every = logger, log_every
         self.seed, self.num_workers = seed, num_workers
+        self.optim = optim
         self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
         self.step = 0
         self.should_stop = False
@@ -106,7 +110,7 @@ class Trainer:
         self.rank, self.world = distributed.init()
         module.trainer = self
         module.to(self.device)
-        optimizer, scheduler = module.configure_optimizers()
+        optimizer, scheduler = module.configure_optimizers(self.optim)
         seed_everything(self.seed + self.rank)
         resumed_from = self._resume(resume, module, optimizer, scheduler)
         step_fn: nn.Module = _TrainingStep(module)

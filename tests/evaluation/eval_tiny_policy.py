@@ -10,7 +10,7 @@ from pathlib import Path
 import torch
 
 from barrierflow.config import load_recipe, to_dict
-from barrierflow.config.train import PolicyConfig
+from barrierflow.policies.native.config import NativeConfig
 from barrierflow.policies.native.module import NativePolicyModule
 from barrierflow.training.checkpoint import save_checkpoint
 
@@ -27,7 +27,7 @@ def make_run_dir(root: Path, overrides: list[str] = FAST, seed: int = 0) -> Path
     """Write config.json + checkpoints/step_000000/ for the so101_pick_place recipe."""
     recipe = load_recipe("so101_pick_place", overrides)
     tiny = {"d_model": 16, "n_layers": 1, "n_heads": 2, "ema_decay": 0.0}  # no EMA: the weights set below sample
-    cfg = PolicyConfig(**{**dataclasses.asdict(recipe.policy), **tiny})
+    cfg = NativeConfig(**{**dataclasses.asdict(recipe.policy), **tiny})
     spec = {
         "policy": dataclasses.asdict(cfg),
         "action_dim": 6,

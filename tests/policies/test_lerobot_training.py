@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from barrierflow.config.train import PolicyConfig
+from barrierflow.policies.lerobot.config import LeRobotConfig
 from barrierflow.policies.lerobot.module import LeRobotPolicyModule, build_policy_module
 from barrierflow.training import PolicyModule
 
@@ -57,7 +57,7 @@ def _batch(dataset, module):
 
 
 def test_few_steps_reduce_the_loss(dataset):
-    config = PolicyConfig(type="pi0", chunk_size=CHUNK, num_steps=5, overrides={"tiny": True})
+    config = LeRobotConfig(type="pi0", chunk_size=CHUNK, num_steps=5, overrides={"tiny": True})
     module = build_policy_module(config, dataset.meta)
     assert isinstance(module, PolicyModule) and isinstance(module, LeRobotPolicyModule)
     assert module.delta_indices() == {"action": list(range(CHUNK))}
@@ -100,7 +100,7 @@ def test_module_steps_exports_and_reloads(kind, dataset, tmp_path):
 
     from barrierflow.policies import from_lerobot
 
-    config = PolicyConfig(type=kind, chunk_size=CHUNK, num_steps=3, overrides={"tiny": True})
+    config = LeRobotConfig(type=kind, chunk_size=CHUNK, num_steps=3, overrides={"tiny": True})
     module = build_policy_module(config, dataset.meta)
     batch = _batch(dataset, module)
     loss = module.training_step(batch, 0)["loss"]

@@ -83,7 +83,8 @@ def test_bad_keys_list_valid_keys(recipe, capsys):
 
 
 def test_lerobot_types_route_to_adapter(recipe, monkeypatch):
-    import barrierflow.cli.fit as fit
+    import barrierflow.policies.lerobot.module as lr
+    import barrierflow.training.fit as fit
 
     seen = {}
 
@@ -91,9 +92,7 @@ def test_lerobot_types_route_to_adapter(recipe, monkeypatch):
         seen["type"], seen["fps"] = cfg.type, meta.fps
         raise ValueError("stop here")
 
-    import barrierflow.policies.lerobot as lr
-
-    monkeypatch.setattr(lr, "build_policy_module", fake, raising=False)
+    monkeypatch.setattr(lr, "build_policy_module", fake)
     r = load_recipe(recipe, ["policy.type=pi0"])
     from barrierflow.training.lerobot_data import open_metadata
 

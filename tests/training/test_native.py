@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import torch
 
-from barrierflow.config.train import PolicyConfig
 from barrierflow.flow import FlowPolicy, Sampler
 from barrierflow.policies.native import NativePolicyModule, load_native_policy
+from barrierflow.policies.native.config import NativeConfig
 from barrierflow.training import Trainer
 from barrierflow.training.lerobot_data import CachedDataset, load_datasets, open_metadata
 
@@ -19,7 +19,7 @@ def _batch(data, n):
 def test_learns_scripted_reach_and_reloads(reach_root, tmp_path):
     meta = open_metadata(reach_root)
     torch.manual_seed(0)
-    cfg = PolicyConfig(chunk_size=4, d_model=64, n_layers=2, n_heads=4, use_images=False)
+    cfg = NativeConfig(chunk_size=4, d_model=64, n_layers=2, n_heads=4, use_images=False)
     module = NativePolicyModule.from_dataset(cfg, meta)
     module.optim.lr, module.optim.warmup_steps, module.optim.decay_steps = 2e-3, 10, 140
     assert isinstance(module.flow_policy(), FlowPolicy)
@@ -47,7 +47,7 @@ def test_learns_scripted_reach_and_reloads(reach_root, tmp_path):
 
 def test_image_only_forward_backward(reach_root):
     meta = open_metadata(reach_root)
-    cfg = PolicyConfig(
+    cfg = NativeConfig(
         chunk_size=3,
         d_model=32,
         n_layers=1,
@@ -81,7 +81,7 @@ def test_ema_average_is_what_samples_and_what_reloads(reach_root, tmp_path):
     restores both, and the reloaded policy is the average, not the last weights."""
     meta = open_metadata(reach_root)
     torch.manual_seed(0)
-    cfg = PolicyConfig(chunk_size=4, d_model=32, n_layers=1, n_heads=2, use_images=False, ema_decay=0.9)
+    cfg = NativeConfig(chunk_size=4, d_model=32, n_layers=1, n_heads=2, use_images=False, ema_decay=0.9)
     module = NativePolicyModule.from_dataset(cfg, meta)
     assert module.flow_policy() is module.ema
     torch.testing.assert_close(module.ema.state_dict(), module.policy.state_dict())  # stats included
@@ -130,5 +130,5 @@ def test_ema_decay_outside_unit_interval_is_rejected():
 
     for bad in (1.0, -0.1):
         with pytest.raises(ConfigError, match=r"policy\.ema_decay"):
-            PolicyConfig(ema_decay=bad).validate()
-    PolicyConfig(ema_decay=0.0).validate()
+            NativeConfig(ema_decay=bad).validate()
+    NativeConfig(ema_decay=0.0).validate()

@@ -60,3 +60,11 @@ def from_lerobot(
     return ADAPTERS[kind](
         policy, action_space_of(policy, postprocessor), preprocessor, postprocessor
     )
+
+
+def load_flow_policy(config: Any, checkpoint: str | Path, pretrained: str | Path | None = None) -> LeRobotFlowPolicy:
+    """The registry's loader (:class:`~barrierflow.config.policy.PolicyType`): a LeRobot policy is
+    saved in LeRobot's own format, so it loads from ``pretrained`` (not the run's checkpoint)."""
+    if pretrained is None:
+        raise ValueError(f"policy.type={config.type!r}: pass --lerobot-dir with the saved LeRobot policy")
+    return from_lerobot(pretrained)

@@ -3,7 +3,7 @@
 ``training_step`` runs LeRobot's pre-processor (normalisation, tokenisation) on the
 collated LeRobotDataset batch and returns the policy's own flow-matching ``forward`` loss.
 
-Fields read from ``policy_config`` (``barrierflow.config.train.PolicyConfig`` or any object
+Fields read from ``policy_config`` (:class:`~barrierflow.policies.lerobot.config.LeRobotConfig` or any object
 with these attributes): ``type``, ``pretrained_path``, ``tokenizer_path``, ``chunk_size``,
 ``n_action_steps``, ``num_steps``, ``normalization`` (from scratch only: a pretrained
 policy keeps its own modes), ``max_action_dim``, ``max_state_dim``,

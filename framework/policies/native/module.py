@@ -10,14 +10,14 @@ from typing import Any
 
 import torch
 
-from barrierflow.config import from_dict
-from barrierflow.config.train import PolicyConfig
+from barrierflow.config.policy import policy_config_from_dict
 from barrierflow.flow import Sampler
+from barrierflow.policies.native.config import NativeConfig
 from barrierflow.policies.native.model import ACTION, ENV, STATE, NativePolicy
 from barrierflow.training import PolicyModule
 
 
-def spec_from_dataset(cfg: PolicyConfig, meta: Any) -> dict[str, Any]:
+def spec_from_dataset(cfg: NativeConfig, meta: Any) -> dict[str, Any]:
     """The JSON spec of a NativePolicy for a LeRobot dataset (``LeRobotDatasetMetadata``)."""
     feats = meta.features
     if ACTION not in feats:
@@ -63,7 +63,7 @@ class NativePolicyModule(PolicyModule):
         self.ema = copy.deepcopy(self.policy).requires_grad_(False) if self.ema_decay > 0 else None
 
     @classmethod
-    def from_dataset(cls, cfg: PolicyConfig, meta: Any) -> NativePolicyModule:
+    def from_dataset(cls, cfg: NativeConfig, meta: Any) -> NativePolicyModule:
         """Build for ``meta`` (features, stats, fps) and fill the normalisation stats."""
         module = cls(spec_from_dataset(cfg, meta))
         module.policy.set_stats(meta.stats, cfg.normalization)
@@ -152,7 +152,12 @@ def load_native_policy(checkpoint: str | Path) -> NativePolicy:
     spec = ckpt.read_state(path).get("hparams", {}).get("native_spec")
     if spec is None:
         raise ValueError(f"checkpoint {str(path)!r} is not a native policy checkpoint")
-    spec = {**spec, "policy": dataclasses.asdict(from_dict(PolicyConfig, spec["policy"]))}
+    spec = {**spec, "policy": dataclasses.asdict(policy_config_from_dict(spec["policy"]))}
     module = NativePolicyModule(spec)
     ckpt.load_model(path, module)
     return module.flow_policy().eval()
+
+
+def load_flow_policy(config: NativeConfig, checkpoint: str | Path, pretrained: str | Path | None = None) -> Any:
+    """The registry's loader (:class:`~barrierflow.config.policy.PolicyType`): the run's own checkpoint."""
+    return load_native_policy(checkpoint)

@@ -18,6 +18,7 @@ def fit_planner(recipe: Recipe, out: str | Path, resume: bool = False) -> dict[s
     from barrierflow.policies.planner.module import PlannerModule, save_planner
     from barrierflow.training import ProgressBar, Trainer
     from barrierflow.training.checkpoint import write_json_atomic
+    from barrierflow.training.fit import optim_settings
     from barrierflow.training.mcap_logger import MCAPLogger
     from barrierflow.training.serialize import seed_everything
 
@@ -29,10 +30,7 @@ def fit_planner(recipe: Recipe, out: str | Path, resume: bool = False) -> dict[s
     n_val = max(1, round(tc.val_fraction * len(episodes))) if tc.val_fraction > 0 and len(episodes) > 1 else 0
     train_eps, val_eps = episodes[: len(episodes) - n_val], episodes[len(episodes) - n_val :]
     low, high = position_bounds(episodes)
-    module = PlannerModule(pc.chunk_size, low, high, pc.overrides.get("channels"), pc.overrides.get("fold", 8))
-    s = module.optim
-    s.lr, s.weight_decay, s.warmup_steps = tc.lr, tc.weight_decay, tc.warmup_steps
-    s.decay_steps = max(1, tc.steps - tc.warmup_steps) if tc.cosine_decay else 0
+    module = PlannerModule(pc.chunk_size, low, high, pc.channels, pc.fold)
     train = PlanDataset(train_eps, pc.chunk_size, length=tc.steps * tc.batch_size * tc.accumulate, seed=tc.seed)
     val = None
     if n_val:
@@ -48,6 +46,7 @@ def fit_planner(recipe: Recipe, out: str | Path, resume: bool = False) -> dict[s
         checkpoint_every=tc.checkpoint_every, keep_checkpoints=tc.keep_checkpoints,
         callbacks=[ProgressBar(every=max(1, tc.log_every // 2))] if tc.progress else [],
         logger=logger, log_every=tc.log_every, seed=tc.seed, num_workers=tc.num_workers, device="cpu",
+        optim=optim_settings(tc, module.optim),
     )
     try:
         result = trainer.fit(module, train, val, resume=resume)

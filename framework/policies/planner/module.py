@@ -124,3 +124,9 @@ def load_planner(path: str | Path) -> PlannerPolicy:
     policy = module.flow_policy()
     policy.info = info
     return policy
+
+
+def load_flow_policy(config: Any, checkpoint: str | Path, pretrained: str | Path | None = None) -> PlannerPolicy:
+    """The registry's loader (:class:`~barrierflow.config.policy.PolicyType`): :func:`load_planner`
+    of ``checkpoint``."""
+    return load_planner(checkpoint)
