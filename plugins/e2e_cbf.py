@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Sequence
 
 import torch
 
+from barrierflow.flow.queue import ActionQueue
 from barrierflow.kinematics import Kinematics
 from barrierflow.plugins.aggregate import chunk_barrier
 from barrierflow.plugins.barriers.base import Barrier
@@ -64,28 +64,12 @@ class E2ECBF:
         return q_safe.reshape(*lead, -1).to(q_desired.dtype)
 
 
-class FilteredActionQueue:
+class FilteredActionQueue(ActionQueue):
     """An action queue whose every popped action passes through an :class:`E2ECBF`.
 
-    Push a chunk of physical actions (H, n) with :meth:`extend`; :meth:`pop` returns the
-    next action filtered against the robot's current state.
+    Push a chunk of physical actions (H, n) with :meth:`extend`; :meth:`pop` returns the next
+    action filtered against the robot's current state.
     """
 
     def __init__(self, safety_filter: E2ECBF) -> None:
-        self.filter = safety_filter
-        self._queue: deque[torch.Tensor] = deque()
-
-    def __len__(self) -> int:
-        return len(self._queue)
-
-    def extend(self, chunk: torch.Tensor) -> None:
-        """Queue every waypoint of a chunk (H, n)."""
-        if chunk.dim() != 2:
-            raise ValueError(f"chunk: expected shape (H, n), got {tuple(chunk.shape)}")
-        self._queue.extend(chunk.unbind(0))
-
-    def pop(self, q_current: torch.Tensor) -> torch.Tensor:
-        """The next queued action, filtered for safety from ``q_current`` (n,)."""
-        if not self._queue:
-            raise IndexError("FilteredActionQueue.pop: the queue is empty; extend it with a chunk")
-        return self.filter.filter(self._queue.popleft(), q_current)
+        super().__init__(safety_filter)

@@ -1,4 +1,5 @@
-"""Synthetic flows and velocity networks shared by the sampler/safety benchmarks and the demo."""
+"""Velocity networks shared by the sampler/safety benchmarks (the synthetic flows are
+:mod:`barrierflow.flow.synthetic`)."""
 
 from __future__ import annotations
 
@@ -7,18 +8,6 @@ from typing import Any
 
 import torch
 from torch import nn
-
-
-def concentrated_velocity(z: torch.Tensor, tau: torch.Tensor, condition: Any) -> torch.Tensor:
-    """Concentrated flow v = (x₁ − z)/(1 − τ) towards the target chunk ``condition`` (H, n) or (B, H, n)."""
-    x1 = condition.to(z.dtype)
-    return (x1 - z) / (1.0 - tau).clamp_min(1e-3).view(-1, 1, 1)
-
-
-def line_chunk(start: tuple[float, float], end: tuple[float, float], horizon: int) -> torch.Tensor:
-    """A straight-line target chunk (H, 2) from ``start`` to ``end``."""
-    s = torch.linspace(0.0, 1.0, horizon, dtype=torch.float64).unsqueeze(1)
-    return torch.tensor(start, dtype=torch.float64) * (1 - s) + torch.tensor(end, dtype=torch.float64) * s
 
 
 def time_embedding(tau: torch.Tensor, dim: int) -> torch.Tensor:

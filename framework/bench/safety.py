@@ -38,9 +38,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def make_flow(name: str, batch: int) -> tuple[Callable[..., torch.Tensor], Any, Any, str]:
     """``(velocity, condition, barrier, barrier description)`` of flow ``name``."""
-    from barrierflow.bench._flows import TinyVelocityMLP, concentrated_velocity, line_chunk
+    from barrierflow.bench._flows import TinyVelocityMLP
     from barrierflow.flow import Sampler
-    from barrierflow.plugins import SphereBarrier, WallBarrier
+    from barrierflow.flow.synthetic import concentrated_velocity, line_chunk
+    from barrierflow.registry import load_plugin
+
+    SphereBarrier, WallBarrier = load_plugin("sphere"), load_plugin("wall")
 
     if name.startswith("concentrated"):
         x1 = line_chunk((-2.0, 1.0), (2.0, 3.0), H)
@@ -61,7 +64,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     """Every (flow, condition, steps) row; issue 5 §4 schema plus ``flow`` and ``barrier`` keys."""
     from barrierflow.flow import Sampler
     from barrierflow.kinematics import PointKinematics
-    from barrierflow.plugins import CBFFM, Smoothing
+    from barrierflow.registry import load_plugin
+
+    CBFFM, Smoothing = load_plugin("cbf_fm"), load_plugin("smoothing")
 
     if args.batch < 1:
         raise ValueError(f"--batch={args.batch}: expected >= 1")

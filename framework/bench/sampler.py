@@ -45,7 +45,9 @@ def make_net(name: str) -> torch.nn.Module:
 def make_callbacks(mode: str, vmax: float = 10.0) -> list[Any]:
     """Safety callbacks of ``mode``: none, CBF-FM closed form, CBF-FM QP (smoothing + velocity box)."""
     from barrierflow.kinematics import PointKinematics
-    from barrierflow.plugins import CBFFM, Smoothing, SphereBarrier, VelocityBox
+    from barrierflow.registry import load_plugin
+
+    CBFFM, Smoothing, SphereBarrier, VelocityBox = map(load_plugin, ("cbf_fm", "smoothing", "sphere", "velocity_box"))
 
     if mode == "none":
         return []

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
-from barrierflow.cli.common import add_overrides
+from barrierflow.cli.common import add_overrides, first_ctrl_c_stops
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -30,20 +31,29 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run a collection; returns 130 when interrupted (the dataset stays valid)."""
+    from tqdm import tqdm
+
     from barrierflow.config import load_recipe
-    from barrierflow.sim.collect import collect
+    from barrierflow.sim.collect import CollectResult, collect
 
     recipe = load_recipe(args.recipe, args.overrides)
     if recipe.env.task == "maze2d":
         from barrierflow.sim.maze_collect import collect_maze as collect
-    result = collect(
-        recipe,
-        args.out,
-        episodes=args.episodes,
-        overwrite=args.overwrite,
-        resume=args.resume,
-        progress=not args.no_progress,
-    )
+    total = args.episodes if args.episodes is not None else recipe.dataset.episodes
+    with first_ctrl_c_stops() as stop, tqdm(
+        total=total, unit="ep", desc=recipe.name, file=sys.stderr, dynamic_ncols=True, disable=args.no_progress
+    ) as bar:
+
+        def on_episode(progress: CollectResult) -> None:
+            bar.n = min(progress.episodes, total)
+            bar.refresh()
+
+        result = collect(
+            recipe, args.out, episodes=args.episodes, overwrite=args.overwrite, resume=args.resume, stop=stop,
+            on_episode=on_episode,
+        )
+    for change in result.repaired:
+        print(f"--resume: {change}", file=sys.stderr)
     summary = result.as_dict()
     if args.json:
         print(json.dumps(summary))

@@ -26,7 +26,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def targets(batch: int, gen: torch.Generator) -> torch.Tensor:
     """Concentrated targets (B, H, 2): lines from (−2, 1) to (2, 3) with small random shifts."""
-    from barrierflow.bench._flows import line_chunk
+    from barrierflow.flow.synthetic import line_chunk
 
     base = line_chunk((-2.0, 1.0), (2.0, 3.0), H)
     shift = 0.15 * torch.randn(batch, 1, 2, generator=gen, dtype=torch.float64)
@@ -37,10 +37,13 @@ def targets(batch: int, gen: torch.Generator) -> torch.Tensor:
 
 def simulate(batch: int, steps: int, seed: int) -> dict[str, Any]:
     """Sample unfiltered and CBF-FM chunks from the same noise; returns chunks and metrics."""
-    from barrierflow.bench._flows import concentrated_velocity
     from barrierflow.flow import Sampler
+    from barrierflow.flow.synthetic import concentrated_velocity
     from barrierflow.kinematics import PointKinematics
-    from barrierflow.plugins import CBFFM, Smoothing, SphereBarrier, WallBarrier
+    from barrierflow.registry import load_plugin
+
+    CBFFM, Smoothing = load_plugin("cbf_fm"), load_plugin("smoothing")
+    SphereBarrier, WallBarrier = load_plugin("sphere"), load_plugin("wall")
 
     gen = torch.Generator().manual_seed(seed)
     kin = PointKinematics(2)

@@ -31,9 +31,8 @@ from pathlib import Path
 from typing import Any
 
 from barrierflow.cli.common import add_overrides
+from barrierflow.evaluation.plan import DEFAULT_MODES
 
-DEFAULT_MODES = ("none", "cbf_fm", "e2e_cbf")
-EVAL_KEYS = ("checkpoint", "episodes", "seed", "modes")
 FRAMES = ".frames"  # video frames of filmed episodes, until their video is made
 
 
@@ -62,76 +61,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def resolve_source(arg: str, overrides: list[str]) -> tuple[Any, Path, Any, Path]:
-    """(recipe, checkpoint directory, the recipe the checkpoint was trained with or None,
-    default output directory) for a run directory or a recipe."""
-    from barrierflow.config import Recipe, from_dict, load_recipe
-    from barrierflow.config.base import apply_overrides
-    from barrierflow.config.recipe import recipe_path
-    from barrierflow.training.lerobot_data import read_json_file
-
-    path = Path(arg)
-    if path.is_dir():
-        config = path / "config.json"
-        if not config.is_file():
-            raise ValueError(f"run={str(path)!r}: no config.json; expected a `barrierflow fit` output directory")
-        data = read_json_file(config, "run config")
-        return from_dict(Recipe, apply_overrides(data, overrides)), path, from_dict(Recipe, data), path / "eval"
-    recipe = load_recipe(arg, overrides)
-    checkpoint = shipped_checkpoint(recipe, recipe_path(arg))
-    config = checkpoint / "config.json"
-    trained = from_dict(Recipe, read_json_file(config, "checkpoint config")) if config.is_file() else None
-    return recipe, checkpoint, trained, Path("runs") / recipe.name / "eval"
-
-
-def shipped_checkpoint(recipe: Any, recipe_file: Path) -> Path:
-    """The checkpoint directory of a recipe: ``eval.checkpoint`` or ``checkpoints/<name>``."""
-    from barrierflow.config.recipe import RECIPES_DIR
-    from barrierflow.training.checkpoint import latest_checkpoint
-
-    rel = Path(recipe.eval.get("checkpoint") or Path("checkpoints") / recipe.name)
-    roots = [Path.cwd(), recipe_file.resolve().parent.parent, RECIPES_DIR.parent]
-    candidates = [rel] if rel.is_absolute() else list(dict.fromkeys(root / rel for root in roots))
-    for candidate in candidates:
-        if latest_checkpoint(candidate) is not None:
-            return candidate
-    key = "eval.checkpoint" if recipe.eval.get("checkpoint") else f"the default checkpoints/{recipe.name}"
-    raise ValueError(
-        f"recipe {recipe.name!r}: no checkpoint for {key} (looked in {[str(c) for c in candidates]}); "
-        f"expected a `barrierflow fit` run directory (config.json + checkpoints/step_*/). Train one with "
-        f"`barrierflow collect {recipe.name} --out data/{recipe.name}` and `barrierflow fit {recipe.name}`, "
-        f"then pass the run directory, or set eval.checkpoint in the recipe"
-    )
-
-
-def eval_options(args: argparse.Namespace, recipe: Any) -> tuple[list[str], list[int]]:
-    """Modes and seeds from the command line, else the recipe's ``eval`` section; validated."""
-    from barrierflow.evaluation.worlds import MODES
-
-    unknown = sorted(set(recipe.eval) - set(EVAL_KEYS))
-    if unknown:
-        raise ValueError(f"eval.{unknown[0]}: unknown key; known keys: {list(EVAL_KEYS)}")
-    modes = list(args.modes or recipe.eval.get("modes") or DEFAULT_MODES)
-    bad = [m for m in modes if m not in MODES]
-    if bad:
-        raise ValueError(f"--modes: unknown mode {bad[0]!r}; expected some of {list(MODES)}")
-    if len(set(modes)) != len(modes):
-        raise ValueError(f"--modes={modes}: each mode at most once")
-    if any(m != "none" for m in modes) and not recipe.safety.barriers:
-        raise ValueError(f"--modes={modes}: filtered modes need safety.barriers in the recipe")
-    episodes = args.episodes if args.episodes is not None else int(recipe.eval.get("episodes", 10))
-    first = args.seed if args.seed is not None else int(recipe.eval.get("seed", 1000))
-    if episodes < 1:
-        raise ValueError(f"--episodes={episodes}: expected at least 1")
-    if args.workers < 1:
-        raise ValueError(f"--workers={args.workers}: expected at least 1")
-    seeds = list(range(first, first + episodes))
-    outside = [s for s in args.video if s not in seeds]
-    if outside:
-        raise ValueError(f"--video {outside[0]}: not an evaluated seed; seeds are {seeds[0]}..{seeds[-1]}")
-    return modes, seeds
-
-
 def run(args: argparse.Namespace) -> int:
     """Check everything, run the episodes (streaming results to disk), then plot and report."""
     from barrierflow.cli.eval_maze import maze_target, run_maze
@@ -141,11 +70,12 @@ def run(args: argparse.Namespace) -> int:
         return run_maze(args, *maze)
     from barrierflow.config import to_dict
     from barrierflow.evaluation.checks import check_policy_matches
+    from barrierflow.evaluation.plan import eval_plan, resolve_source
     from barrierflow.evaluation.runner import EpisodeRunner, EvalSpec, load_policy
     from barrierflow.evaluation.worlds import build_world
 
     recipe, checkpoint, trained, default_out = resolve_source(args.run, args.overrides)
-    modes, seeds = eval_options(args, recipe)
+    modes, seeds = eval_plan(recipe, args.modes, args.episodes, args.seed, args.workers, args.video)
     world = build_world(recipe)
     try:
         policy = load_policy(recipe, checkpoint, args.lerobot_dir)

@@ -19,7 +19,15 @@ from barrierflow.config.policy import PolicyConfig, default_policy_config
 from barrierflow.config.safety import SafetyConfig
 from barrierflow.config.train import TrainConfig
 
-RECIPES_DIR = Path(__file__).resolve().parents[2] / "recipes"
+
+def _recipes_dir() -> Path:
+    """``recipes/`` of the checkout, else the copy a wheel ships as package data (``barrierflow/recipes``)."""
+    here = Path(__file__).resolve()
+    checkout, packaged = here.parents[2] / "recipes", here.parents[1] / "recipes"
+    return checkout if checkout.is_dir() else packaged
+
+
+RECIPES_DIR = _recipes_dir()
 
 
 @dataclass

@@ -136,8 +136,9 @@ def mode_callbacks(mode: str, recipe: Any, barriers: list, kin: Any) -> list:
     """The safety callbacks of ``mode`` (CBF-FM exactly as the recipe's ``safety`` builds it)."""
     import dataclasses
 
-    from barrierflow.plugins.safediffuser import SafeDiffuser
-    from barrierflow.plugins.safeflowmatcher import SafeFlowMatcher
+    from barrierflow.registry import load_plugin
+
+    SafeDiffuser, SafeFlowMatcher = load_plugin("safediffuser"), load_plugin("safeflowmatcher")
 
     if mode == "none":
         return []

@@ -22,7 +22,7 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
-from barrierflow.flow import FlowPolicy, Sampler, SamplerCallback, StepContext
+from barrierflow.flow import ActionQueue, FlowPolicy, Sampler, SamplerCallback, StepContext
 
 SafetyMode = Literal["none", "cbf_fm", "e2e_cbf", "cbf_fm+e2e"]
 #: fields of an :class:`EpisodeResult` that are wall-clock measurements (differ run to run)
@@ -138,11 +138,9 @@ def run_episode(
     """One closed-loop episode under ``safety`` (reported as ``mode``). ``kinematics`` (the
     filter's) measures the tool-frame tracking error; ``observer(env)`` runs after reset and
     after every step (e.g. to record video frames)."""
-    from barrierflow.plugins import FilteredActionQueue
-
     timed = [TimedCallback(cb) for cb in safety.callbacks]
     sampler = Sampler(policy, steps, callbacks=timed)
-    queue = FilteredActionQueue(safety.action_filter) if safety.action_filter is not None else None
+    queue = ActionQueue(safety.action_filter) if safety.action_filter is not None else None
     obs, info = env.reset(seed=seed)
     if observer is not None:
         observer(env)

@@ -92,8 +92,7 @@ class EpisodeRunner:
         """One chunk and one executed action per mode from ``seed``'s first observation, so that
         errors only sampling reveals (e.g. a step count the filter rejects) surface before any
         episode starts."""
-        from barrierflow.flow import Sampler
-        from barrierflow.plugins import FilteredActionQueue
+        from barrierflow.flow import ActionQueue, Sampler
 
         obs, info = self.world.env.reset(seed=seed)
         for mode in modes:
@@ -101,7 +100,7 @@ class EpisodeRunner:
             sampler = Sampler(self.policy, self.recipe.policy.num_steps, callbacks=safety.callbacks)
             chunk = plan_chunk(sampler, self.policy, obs, info["task"], torch.Generator().manual_seed(seed))
             if safety.action_filter is not None:
-                queue = FilteredActionQueue(safety.action_filter)
+                queue = ActionQueue(safety.action_filter)
                 queue.extend(chunk)
                 queue.pop(torch.as_tensor(obs["agent_pos"], dtype=torch.float64))
 

@@ -9,13 +9,16 @@ the dataset is finalised after it, so a Ctrl-C, a crash or ``kill -9`` loses at 
 episode in progress. ``resume=True`` rolls an interrupted save back to the last commit,
 checks that the recipe writes the same dataset (fps, robot, recipe, features with their
 shapes and names) before any rollout, and continues with the next seed.
+
+This is library code: it raises, returns and reports through callbacks. Interruption is a
+``stop`` event the caller sets (``barrierflow collect`` sets it on the first Ctrl-C); the
+episode in progress is then dropped and every committed one kept.
 """
 
 from __future__ import annotations
 
 import shutil
-import signal
-import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -48,6 +51,7 @@ class CollectResult:
     seconds: float
     interrupted: bool = False
     per_episode: list[dict[str, Any]] = field(default_factory=list)
+    repaired: list[str] = field(default_factory=list)  # what resuming rolled back (an interrupted save)
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready summary."""
@@ -110,24 +114,24 @@ def dataset_features(env: Any, environment_state: bool, use_videos: bool) -> dic
 def prepare_out(out: Path, overwrite: bool, resume: bool) -> bool:
     """Check ``out``; returns True when an existing dataset is to be resumed."""
     if overwrite and resume:
-        raise ValueError("--overwrite and --resume exclude each other")
+        raise ValueError("overwrite and resume exclude each other")
     out = Path(out)
     if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {str(out)!r}: exists and is not a directory")
+        raise ValueError(f"out={str(out)!r}: exists and is not a directory")
     non_empty = out.is_dir() and any(out.iterdir())
     if resume:
         if not (out / "meta" / "info.json").is_file():
-            raise ValueError(f"--resume: {str(out)!r} holds no LeRobot dataset (meta/info.json)")
-        check_writable(out, "--out")
+            raise ValueError(f"resume: {str(out)!r} holds no LeRobot dataset (meta/info.json)")
+        check_writable(out, "out")
         return True
     if non_empty and not overwrite:
         raise ValueError(
-            f"--out {str(out)!r} exists and is not empty; pass --overwrite to replace it "
-            "or --resume to continue it"
+            f"out={str(out)!r} exists and is not empty; overwrite it (replace the dataset) "
+            "or resume it (continue the dataset)"
         )
-    check_writable(out, "--out")
+    check_writable(out, "out")
     if non_empty and not (out / "meta" / "info.json").is_file():
-        raise ValueError(f"--overwrite: {str(out)!r} holds no LeRobot dataset (meta/info.json); refusing to delete it")
+        raise ValueError(f"overwrite: {str(out)!r} holds no LeRobot dataset (meta/info.json); refusing to delete it")
     if non_empty:
         shutil.rmtree(out)
     elif out.is_dir():
@@ -137,7 +141,7 @@ def prepare_out(out: Path, overwrite: bool, resume: bool) -> bool:
 
 def run_episode(env: Any, expert: Any, seed: int) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """One expert rollout: frames (obs before the action, the action) and a summary."""
-    frames, summary = run_episode_interruptible(env, expert, seed, {"flag": False})
+    frames, summary = run_episode_interruptible(env, expert, seed, threading.Event())
     assert frames is not None
     return frames, summary
 
@@ -148,10 +152,24 @@ def collect(
     episodes: int | None = None,
     overwrite: bool = False,
     resume: bool = False,
-    progress: bool = True,
-    on_episode: Callable[[int], None] | None = None,
+    stop: threading.Event | None = None,
+    on_episode: Callable[[CollectResult], None] | None = None,
 ) -> CollectResult:
-    """Collect ``episodes`` expert episodes of ``recipe`` into a LeRobotDataset at ``out``."""
+    """Collect expert episodes of ``recipe`` into a LeRobotDataset at ``out``.
+
+    Args:
+        recipe: the scene (``env``), its barriers (``safety.barriers``) and the dataset settings.
+        out: the dataset root; must be empty or absent unless ``overwrite`` or ``resume``.
+        episodes: episodes the dataset should hold in total (default ``dataset.episodes``).
+        overwrite: replace the dataset in ``out``.
+        resume: continue the dataset in ``out``; everything that would make it inconsistent
+            (fps, robot, recipe, features) is refused before any rollout.
+        stop: set it to stop after the current step; the unfinished episode is dropped.
+        on_episode: called with the running result after every committed episode.
+
+    Returns:
+        What the run did (``interrupted`` when ``stop`` ended it).
+    """
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from barrierflow.sim.experts import make_expert
@@ -163,8 +181,9 @@ def collect(
     out = Path(out).expanduser().resolve()
     n_target = int(episodes if episodes is not None else recipe.dataset.episodes)
     if n_target <= 0:
-        raise ValueError(f"--episodes {n_target}: must be > 0")
-    env = make_env(recipe)  # unknown task/robot fail here, before touching --out
+        raise ValueError(f"episodes={n_target}: must be > 0")
+    stop = stop or threading.Event()
+    env = make_env(recipe)  # unknown task/robot fail here, before touching out
     base = env.unwrapped
     if base.cameras:
         check_renderer(base.model)
@@ -176,10 +195,10 @@ def collect(
     def reopen() -> Any:
         return LeRobotDataset.resume(repo_id, root=out, image_writer_threads=dcfg.image_writer_threads)
 
+    repaired: list[str] = []
     if is_resume:
-        for change in commit.rollback(out):
-            print(f"--resume: {change}", file=sys.stderr)
-        check_dataset(out, "--out")
+        repaired = commit.rollback(out)
+        check_dataset(out, "out")
         state = commit.read_progress(out)
         check_resumable(out, recipe, features, base.robot.name, state)
         ds = reopen()
@@ -195,7 +214,7 @@ def collect(
                 image_writer_threads=dcfg.image_writer_threads,
             )
         except PermissionError as err:
-            raise ValueError(f"--out {str(out)!r}: cannot write ({err})") from err
+            raise ValueError(f"out={str(out)!r}: cannot write ({err})") from err
         ds.finalize()
         commit.write_commit(out, dcfg.seed, recipe.name, 0)
         state = {}
@@ -203,32 +222,10 @@ def collect(
     done = int(ds.meta.total_episodes)
     next_seed = int(state.get("next_seed", dcfg.seed + done))
     expert = make_expert(env)
-    result = CollectResult(out, done, 0, 0, 0, 0, 0, 0.0)
-
-    stop = {"flag": False}
-
-    def _on_sigint(signum: int, frame: Any) -> None:
-        if stop["flag"]:
-            raise KeyboardInterrupt
-        stop["flag"] = True
-        print("\ninterrupt: finishing cleanly (Ctrl-C again to abort now)", file=sys.stderr)
-
-    previous = signal.signal(signal.SIGINT, _on_sigint)
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(
-            total=n_target,
-            initial=min(done, n_target),
-            unit="ep",
-            desc=recipe.name,
-            file=sys.stderr,
-            dynamic_ncols=True,
-        )
+    result = CollectResult(out, done, 0, 0, 0, 0, 0, 0.0, repaired=list(repaired))
     t0 = time.perf_counter()
     try:
-        while result.episodes < n_target and not stop["flag"]:
+        while result.episodes < n_target and not stop.is_set():
             seed = next_seed
             frames, summary = run_episode_interruptible(env, expert, seed, stop)
             if frames is None:
@@ -249,21 +246,16 @@ def collect(
             result.frames += summary["frames"]
             result.violating += summary["h_min"] < 0
             result.per_episode.append(summary)
-            if bar is not None:
-                bar.update(1)
             if on_episode is not None:
-                on_episode(result.episodes)
-            if result.episodes < n_target and not stop["flag"]:
+                on_episode(result)
+            if result.episodes < n_target and not stop.is_set():
                 ds = reopen()
     finally:
-        signal.signal(signal.SIGINT, previous)
-        result.interrupted = stop["flag"]
+        result.interrupted = stop.is_set()
         if ds.has_pending_frames():
             ds.clear_episode_buffer()
         ds.finalize()
         result.seconds = time.perf_counter() - t0
-        if bar is not None:
-            bar.close()
         env.close()
     return result
 
@@ -316,14 +308,14 @@ def check_resumable(
                     diffs.append(f"{key} {attr} {have} (recipe: {want})")
     if diffs:
         raise ValueError(
-            f"--resume: the dataset in {str(root)!r} differs from what recipe {recipe.name!r} writes: "
+            f"resume: the dataset in {str(root)!r} differs from what recipe {recipe.name!r} writes: "
             + "; ".join(diffs)
-            + ". Resume with the same recipe and --set overrides, or collect into a new --out"
+            + ". Resume with the same recipe and overrides, or collect into a new output directory"
         )
 
 
 def run_episode_interruptible(
-    env: Any, expert: Any, seed: int, stop: dict[str, bool]
+    env: Any, expert: Any, seed: int, stop: threading.Event
 ) -> tuple[list[dict[str, Any]] | None, dict[str, Any]]:
     """:func:`run_episode` that gives up (returns ``None`` frames) once ``stop`` is set."""
     obs, info = env.reset(seed=seed)
@@ -331,7 +323,7 @@ def run_episode_interruptible(
     frames = []
     h_min = info["h_min"]
     while True:
-        if stop["flag"]:
+        if stop.is_set():
             return None, {}
         action = expert.act()
         frames.append({"obs": obs, "action": action})

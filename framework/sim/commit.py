@@ -69,7 +69,7 @@ def rollback(root: Path) -> list[str]:
             state = "is missing" if rel not in now else f"has {now[rel]} bytes, {size} at the last commit"
             raise DatasetDamagedError(
                 f"dataset {str(root)!r}: committed file {rel!r} {state}; the dataset cannot be repaired "
-                "(collect again with --overwrite)"
+                "(collect again, overwriting it)"
             )
     changed = []
     for rel in sorted(set(now) - set(commit["files"])):

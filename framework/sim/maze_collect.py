@@ -9,8 +9,9 @@ coordinates (see :mod:`barrierflow.sim.maze`): ``observation.state`` (q0, q1, qÌ
 
 from __future__ import annotations
 
-import sys
+import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -42,16 +43,18 @@ def collect_maze(
     episodes: int | None = None,
     overwrite: bool = False,
     resume: bool = False,
-    progress: bool = True,
+    stop: threading.Event | None = None,
+    on_episode: Callable[[CollectResult], None] | None = None,
 ) -> CollectResult:
-    """Write ``episodes`` expert episodes of PointMaze_Large to a LeRobotDataset at ``out``."""
+    """Write ``episodes`` expert episodes of PointMaze_Large to a LeRobotDataset at ``out``
+    (arguments as :func:`barrierflow.sim.collect.collect`; no resume: it is fast to redo)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     if resume:
-        raise ValueError("--resume: maze2d collection is fast; regenerate with --overwrite instead")
+        raise ValueError("resume: maze2d collection is fast; regenerate it (overwrite) instead")
     n_target = int(episodes if episodes is not None else recipe.dataset.episodes)
     if n_target <= 0:
-        raise ValueError(f"--episodes {n_target}: must be > 0")
+        raise ValueError(f"episodes={n_target}: must be > 0")
     world = MazeWorld(max_episode_steps=recipe.env.max_episode_steps or 1000)
     fps = round(1.0 / world.dt)
     if recipe.env.fps != fps:
@@ -63,14 +66,10 @@ def collect_maze(
     rng = np.random.default_rng(recipe.dataset.seed)
     controller = WaypointController()
     result = CollectResult(out, 0, 0, 0, 0, 0, 0, 0.0)
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=n_target, unit="ep", desc=recipe.name, file=sys.stderr, dynamic_ncols=True)
+    stop = stop or threading.Event()
     t0 = time.perf_counter()
     try:
-        while result.episodes < n_target:
+        while result.episodes < n_target and not stop.is_set():
             start, goal = random_endpoints(world, rng)
             states, actions, ok = expert_episode(world, start, goal, controller)
             result.attempts += 1
@@ -85,12 +84,13 @@ def collect_maze(
             result.episodes += 1
             result.new_episodes += 1
             result.frames += len(states)
-            if bar is not None:
-                bar.update(1)
+            if on_episode is not None:
+                on_episode(result)
     finally:
+        result.interrupted = stop.is_set()
+        if ds.has_pending_frames():
+            ds.clear_episode_buffer()
         ds.finalize()
         result.seconds = time.perf_counter() - t0
-        if bar is not None:
-            bar.close()
         world.close()
     return result

@@ -13,6 +13,7 @@ import pytest
 from faultlib import start_cli, tree_digest
 
 import barrierflow.sim.experts  # noqa: F401
+from barrierflow.cli.common import first_ctrl_c_stops
 from barrierflow.config import load_recipe
 from barrierflow.sim import collect as collect_mod
 from barrierflow.sim.collect import collect
@@ -72,7 +73,7 @@ def test_kill_9_keeps_every_finished_episode(faults, tmp_path):
                   lost_data=len(truth) < seen, detail=f"seen {seen}, committed {len(truth)}")
 
     recipe = load_recipe("so101_pick_place", FAST)
-    res = collect(recipe, out, episodes=len(truth) + 1, resume=True, progress=False)
+    res = collect(recipe, out, episodes=len(truth) + 1, resume=True)
     ds = _load(out)
     kept = all(
         np.allclose(np.stack([ds[i]["action"].numpy() for i in range(ds.meta.episodes[ep]["dataset_from_index"],
@@ -89,7 +90,7 @@ def test_kill_9_keeps_every_finished_episode(faults, tmp_path):
 def committed_ds(tmp_path_factory):
     """A 2-episode dataset collected in-process (pristine copy for the damage cases)."""
     root = tmp_path_factory.mktemp("collect") / "ds"
-    collect(load_recipe("so101_pick_place", FAST), root, episodes=2, progress=False)
+    collect(load_recipe("so101_pick_place", FAST), root, episodes=2)
     return root
 
 
@@ -125,7 +126,7 @@ def test_interrupted_save_is_named_then_rolled_back(faults, committed_ds, tmp_pa
 
     faults.api_error("fit's dataset check on an interrupted save", lambda: check_dataset(root), str(root), "--resume")
     recipe = load_recipe("so101_pick_place", FAST)
-    res = collect(recipe, root, episodes=3, resume=True, progress=False)
+    res = collect(recipe, root, episodes=3, resume=True)
     ds = _load(root)
     faults.record("--resume rolls back the interrupted save and continues",
                   res.new_episodes == 1 and ds.num_episodes == 3 and not (root / "images").exists()
@@ -148,8 +149,7 @@ def test_damage_to_committed_files_is_named(faults, committed_ds, tmp_path):
     for i, (name, damage) in enumerate(cases.items()):
         root = _copy(committed_ds, tmp_path / f"d{i}")
         damage(root)
-        faults.api_error(f"--resume with {name}", lambda r=root: collect(recipe, r, episodes=3, resume=True,
-                                                                         progress=False), str(root))
+        faults.api_error(f"--resume with {name}", lambda r=root: collect(recipe, r, episodes=3, resume=True), str(root))
 
 
 def _truncate(f):
@@ -177,10 +177,10 @@ def test_resume_with_another_recipe_refused_before_any_rollout(faults, committed
     for name, extra, names in cases:
         recipe = load_recipe(name, [*FAST, *extra])
         faults.api_error(f"--resume with {name} {extra}",
-                         lambda r=recipe: collect(r, root, episodes=4, resume=True, progress=False), *names)
+                         lambda r=recipe: collect(r, root, episodes=4, resume=True), *names)
     faults.record("refused resumes leave the dataset and its progress untouched", tree_digest(root) == before)
     monkeypatch.undo()
-    res = collect(load_recipe("so101_pick_place", FAST), root, episodes=3, resume=True, progress=False)
+    res = collect(load_recipe("so101_pick_place", FAST), root, episodes=3, resume=True)
     last_seed = res.per_episode[-1]["seed"]
     faults.record("the next correct resume uses the next seed", last_seed == next_seed + res.attempts - 1,
                   detail=f"seed {last_seed}, expected from {next_seed}")
@@ -196,22 +196,24 @@ def test_ctrl_c_mid_episode_and_a_second_ctrl_c(faults, tmp_path):
     out = tmp_path / "ds"
     recipe = load_recipe("so101_pick_place", FAST)
 
-    def ctrl_c_during_next_rollout(n: int) -> None:
-        if n == 1:
+    def ctrl_c_during_next_rollout(progress) -> None:
+        if progress.episodes == 1:
             threading.Timer(0.15, signal.raise_signal, (signal.SIGINT,)).start()
 
-    res = collect(recipe, out, episodes=3, progress=False, on_episode=ctrl_c_during_next_rollout)
+    with first_ctrl_c_stops() as stop:  # the handler `barrierflow collect` installs
+        res = collect(recipe, out, episodes=3, stop=stop, on_episode=ctrl_c_during_next_rollout)
     seed = json.loads((out / PROGRESS_FILE).read_text())["next_seed"]
     faults.record("Ctrl-C mid-rollout: the finished episode stays, the interrupted one is dropped",
                   res.interrupted and _load(out).num_episodes == 1 and seed == res.per_episode[0]["seed"] + 1,
                   detail=f"{res.episodes} episodes, next seed {seed}")
 
-    def ctrl_c_twice(n: int) -> None:
+    def ctrl_c_twice(progress) -> None:
         signal.raise_signal(signal.SIGINT)
         signal.raise_signal(signal.SIGINT)  # the second one raises KeyboardInterrupt here
 
     try:
-        collect(recipe, out, episodes=3, resume=True, progress=False, on_episode=ctrl_c_twice)
+        with first_ctrl_c_stops() as stop:
+            collect(recipe, out, episodes=3, resume=True, stop=stop, on_episode=ctrl_c_twice)
         faults.record("a second Ctrl-C aborts", False, detail="no KeyboardInterrupt")
     except KeyboardInterrupt:
         ds = _load(out)

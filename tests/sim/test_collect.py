@@ -8,6 +8,7 @@ import signal
 import numpy as np
 import pytest
 
+from barrierflow.cli.common import first_ctrl_c_stops
 from barrierflow.cli.main import main
 from barrierflow.config import load_recipe
 from barrierflow.sim.collect import collect, make_env
@@ -30,7 +31,7 @@ def _offline(monkeypatch):
 def test_collect_and_load_back(tmp_path) -> None:
     out = tmp_path / "ds"
     recipe = load_recipe("so101_pick_place", SMALL)
-    res = collect(recipe, out, episodes=2, progress=False)
+    res = collect(recipe, out, episodes=2)
     assert res.new_episodes == 2 and not res.interrupted
     ds = _load(out)
     assert ds.num_episodes == 2 and ds.num_frames == res.frames
@@ -57,16 +58,17 @@ def test_interrupt_keeps_a_valid_dataset_and_resume_continues(tmp_path) -> None:
     out = tmp_path / "ds"
     recipe = load_recipe("so101_pick_place", [*SMALL, "env.cameras=[front]"])
 
-    def ctrl_c(n: int) -> None:
-        if n == 1:
+    def ctrl_c(progress) -> None:
+        if progress.episodes == 1:
             signal.raise_signal(signal.SIGINT)  # what a user's Ctrl-C delivers
 
-    res = collect(recipe, out, episodes=3, progress=False, on_episode=ctrl_c)
+    with first_ctrl_c_stops() as stop:  # the handler `barrierflow collect` installs
+        res = collect(recipe, out, episodes=3, stop=stop, on_episode=ctrl_c)
     assert res.interrupted and res.episodes == 1
     assert _load(out).num_episodes == 1
     with pytest.raises(ValueError, match="not empty"):
-        collect(recipe, out, episodes=3, progress=False)
-    res = collect(recipe, out, episodes=2, resume=True, progress=False)
+        collect(recipe, out, episodes=3)
+    res = collect(recipe, out, episodes=2, resume=True)
     assert res.new_episodes == 1 and res.episodes == 2
     ds = _load(out)
     assert ds.num_episodes == 2
@@ -82,7 +84,7 @@ def test_cli_errors(tmp_path, capsys) -> None:
     full.mkdir()
     (full / "x").write_text("keep me")
     assert main(["collect", "so101_pick_place", "--episodes", "1", "--out", str(full)]) == 2
-    assert "--overwrite" in capsys.readouterr().err
+    assert "overwrite" in capsys.readouterr().err
     assert (full / "x").read_text() == "keep me"
 
     args = ["collect", "so101_pick_place", "--episodes", "1", "--out", str(tmp_path / "a")]

@@ -95,7 +95,7 @@ def test_collect_writes_a_loadable_lerobot_dataset(tmp_path):
     from barrierflow.sim.maze_collect import collect_maze
 
     recipe = load_recipe("maze2d")
-    result = collect_maze(recipe, tmp_path / "ds", episodes=1, progress=False)
+    result = collect_maze(recipe, tmp_path / "ds", episodes=1)
     assert result.episodes == 1
     ds = LeRobotDataset("barrierflow/maze2d", root=tmp_path / "ds")
     assert ds.meta.total_episodes == 1 and ds.fps == 100
@@ -106,4 +106,4 @@ def test_collect_writes_a_loadable_lerobot_dataset(tmp_path):
     # positions integrate the recorded velocities (semi-implicit Euler at dt = 0.01)
     np.testing.assert_allclose(np.diff(first[:, :2], axis=0), first[1:, 2:] * 0.01, atol=1e-5)
     with pytest.raises(ValueError, match=r"env\.fps"):
-        collect_maze(load_recipe("maze2d", ["env.fps=30"]), tmp_path / "bad", episodes=1, progress=False)
+        collect_maze(load_recipe("maze2d", ["env.fps=30"]), tmp_path / "bad", episodes=1)

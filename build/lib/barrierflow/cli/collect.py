@@ -1,0 +1,70 @@
+"""``barrierflow collect RECIPE --episodes N --out DIR``: scripted expert -> LeRobotDataset v3."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from barrierflow.cli.common import add_overrides, first_ctrl_c_stops
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``collect`` sub-command."""
+    p = sub.add_parser(
+        "collect",
+        help="roll out a scene's scripted expert into a LeRobotDataset v3",
+        description="Roll out the recipe's scripted expert in MuJoCo and write a LeRobotDataset "
+        "v3 (LeRobot's own writer). Every finished episode is committed: Ctrl-C, a crash or kill -9 "
+        "loses at most the episode in progress; --resume repairs an interrupted save and continues.",
+    )
+    p.add_argument("recipe", help="recipe name in recipes/ or a YAML path")
+    p.add_argument("--episodes", type=int, default=None, help="episodes in total (default: recipe)")
+    p.add_argument("--out", required=True, help="dataset directory (LeRobot root)")
+    p.add_argument("--overwrite", action="store_true", help="replace a non-empty --out")
+    p.add_argument("--resume", action="store_true", help="append to the dataset in --out")
+    add_overrides(p, "env.image_size=[128,128]")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run a collection; returns 130 when interrupted (the dataset stays valid)."""
+    from tqdm import tqdm
+
+    from barrierflow.config import load_recipe
+    from barrierflow.sim.collect import CollectResult, collect
+
+    recipe = load_recipe(args.recipe, args.overrides)
+    if recipe.env.task == "maze2d":
+        from barrierflow.sim.maze_collect import collect_maze as collect
+    total = args.episodes if args.episodes is not None else recipe.dataset.episodes
+    with first_ctrl_c_stops() as stop, tqdm(
+        total=total, unit="ep", desc=recipe.name, file=sys.stderr, dynamic_ncols=True, disable=args.no_progress
+    ) as bar:
+
+        def on_episode(progress: CollectResult) -> None:
+            bar.n = min(progress.episodes, total)
+            bar.refresh()
+
+        result = collect(
+            recipe, args.out, episodes=args.episodes, overwrite=args.overwrite, resume=args.resume, stop=stop,
+            on_episode=on_episode,
+        )
+    for change in result.repaired:
+        print(f"--resume: {change}", file=sys.stderr)
+    summary = result.as_dict()
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(
+            f"{summary['episodes']} episodes ({summary['new_episodes']} new, "
+            f"{summary['frames']} frames) in {summary['root']}; expert success "
+            f"{summary['expert_success_rate']:.0%}, episodes violating a barrier "
+            f"{summary['violation_rate']:.0%}, {summary['episodes_per_s']:.2f} episodes/s"
+        )
+    if result.interrupted:
+        print(f"interrupted: {result.episodes} episodes saved; continue with --resume")
+        return 130
+    return 0

@@ -1,0 +1,66 @@
+"""The ``train`` section of a recipe: how ``barrierflow fit`` trains (the ``policy`` section,
+what it trains, is :mod:`barrierflow.config.policy`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from barrierflow.config.base import ConfigError
+
+
+@dataclass
+class TrainConfig:
+    """How ``barrierflow fit`` trains: data, optimiser, cadence, precision and devices.
+
+    ``dataset`` is a LeRobotDataset root directory (default: the recipe's
+    ``dataset.out``/``dataset.root``); ``repo_id`` its id (default: the directory name).
+    ``steps`` counts optimizer steps; one step sees ``batch_size * accumulate * devices``
+    samples. ``val_fraction`` of the episodes (at least one when > 0) is held out.
+    ``cache`` decodes the dataset once into memory (images as uint8; fast on CPU, memory grows
+    with the frames); ``cache: false`` streams it (:class:`barrierflow.training.streaming.
+    StreamedDataset`: images decoded per item, ``stream_cache_mb`` of encoded row groups kept
+    per worker), so memory stays flat in the number of frames.
+    """
+
+    dataset: str | None = None
+    repo_id: str | None = None
+    steps: int = 3000
+    batch_size: int = 32
+    accumulate: int = 1
+    lr: float = 3e-4
+    weight_decay: float = 1e-4
+    warmup_steps: int = 100
+    cosine_decay: bool = True
+    grad_clip: float | None = 1.0
+    precision: Literal["fp32", "bf16"] = "fp32"
+    seed: int = 0
+    devices: int = 1
+    num_workers: int = 0
+    cache: bool = True
+    stream_cache_mb: float = 256.0
+    val_fraction: float = 0.1
+    val_every: int = 250
+    val_batches: int = 8
+    checkpoint_every: int = 500
+    keep_checkpoints: int = 2
+    log_every: int = 10
+    progress: bool = True
+
+    def validate(self) -> None:
+        """Raise a ConfigError naming the first invalid field."""
+        positive = ("steps", "batch_size", "accumulate", "devices", "keep_checkpoints", "log_every")
+        for name in positive:
+            if getattr(self, name) < 1:
+                raise ConfigError(f"train.{name}={getattr(self, name)}: must be >= 1")
+        for name in ("warmup_steps", "num_workers", "val_every", "val_batches", "checkpoint_every"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"train.{name}={getattr(self, name)}: must be >= 0 (0 disables)")
+        if self.lr <= 0:
+            raise ConfigError(f"train.lr={self.lr}: must be > 0")
+        if self.stream_cache_mb < 0:
+            raise ConfigError(f"train.stream_cache_mb={self.stream_cache_mb}: must be >= 0")
+        if not 0 <= self.val_fraction < 1:
+            raise ConfigError(f"train.val_fraction={self.val_fraction}: must be in [0, 1)")
+        if self.grad_clip is not None and self.grad_clip <= 0:
+            raise ConfigError(f"train.grad_clip={self.grad_clip}: must be > 0 or null (no clip)")

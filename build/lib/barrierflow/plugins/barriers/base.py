@@ -1,0 +1,70 @@
+"""The barrier interface: per-waypoint h(q) and ∇_q h(q) for one robot frame."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+
+import torch
+
+from barrierflow.kinematics import Kinematics
+
+
+def as_param(value: Sequence[float] | torch.Tensor | float, name: str, owner: str) -> torch.Tensor:
+    """A float64 tensor of a barrier parameter, rejecting NaN/inf with a clear message."""
+    t = torch.as_tensor(value, dtype=torch.float64)
+    if not torch.isfinite(t).all():
+        raise ValueError(f"{owner}({name}=...): values must be finite, got {t.tolist()}")
+    return t
+
+
+def per_waypoint(param: torch.Tensor, like: torch.Tensor, trailing: int) -> torch.Tensor:
+    """Broadcast a static or per-waypoint parameter against ``like`` of shape ``(B, H, …)``.
+
+    A parameter has ``trailing`` trailing dims (1 for a point, 0 for a scalar) and may carry
+    a leading waypoint axis ``(H, …)`` or batch and waypoint axes ``(B, H, …)`` for
+    obstacles that move over the chunk.
+    """
+    param = param.to(like)
+    lead = param.dim() - trailing
+    if lead == 0:
+        return param
+    if lead == 1:
+        if param.shape[0] != like.shape[1]:
+            raise ValueError(
+                f"a per-waypoint barrier parameter has {param.shape[0]} waypoints, the chunk has {like.shape[1]}"
+            )
+        return param
+    if lead == 2 and param.shape[:2] in ((like.shape[0], like.shape[1]), (1, like.shape[1])):
+        return param
+    raise ValueError(
+        f"barrier parameter of shape {tuple(param.shape)} does not fit a chunk of shape {tuple(like.shape[:2])}"
+    )
+
+
+class Barrier(ABC):
+    """A control barrier h(q) ≥ 0 on the position of one kinematic frame.
+
+    Subclasses implement :meth:`h_task`, the barrier and its gradient in task space; the
+    chain rule through the frame Jacobian gives ∇_q h (``eq_wall_barrier``,
+    ``eq_spherical_barrier``).
+    """
+
+    kind = "barrier"
+
+    def __init__(self, frame: str | None = None) -> None:
+        self.frame = frame
+
+    @abstractmethod
+    def h_task(self, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """For positions ``p`` (B, H, d): ``h`` (B, H) and ``∂h/∂p`` (B, H, d)."""
+
+    def evaluate(self, q: torch.Tensor, kinematics: Kinematics) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-waypoint ``h`` (B, H) and ``∇_q h`` (B, H, n) for joint chunks ``q`` (B, H, n)."""
+        p, jac = kinematics.position_and_jacobian(q, self.frame)
+        h, dh_dp = self.h_task(p)
+        return h, torch.einsum("bhd,bhdn->bhn", dh_dp, jac)
+
+    def value(self, q: torch.Tensor, kinematics: Kinematics) -> torch.Tensor:
+        """Per-waypoint ``h`` only (no Jacobian)."""
+        return self.h_task(kinematics.position(q, self.frame))[0]

@@ -1,0 +1,49 @@
+"""Spherical keep-out barrier ``h = ‖p − c‖² − r²`` (``eq_spherical_barrier``)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+
+from barrierflow.plugins.barriers.base import Barrier, as_param, per_waypoint
+
+
+class SphereBarrier(Barrier):
+    """Keep a frame outside the ball of ``radius`` around ``center``.
+
+    ``center`` may be ``(d,)`` or per waypoint ``(H, d)`` (an obstacle moving over the
+    chunk); ``radius`` must be > 0. ∂h/∂p = 2(p − c).
+    """
+
+    def __init__(
+        self,
+        center: Sequence[float] | torch.Tensor,
+        radius: float,
+        frame: str | None = None,
+    ) -> None:
+        super().__init__(frame)
+        self.center = as_param(center, "center", "SphereBarrier")
+        if self.center.dim() == 0:
+            raise ValueError(f"SphereBarrier(center={self.center.tolist()}): expected a point")
+        r = as_param(radius, "radius", "SphereBarrier")
+        if r.numel() != 1 or float(r) <= 0:
+            raise ValueError(f"SphereBarrier(radius={radius!r}): radius must be > 0")
+        self.radius = float(r)
+        if not (torch.isfinite(self.center.pow(2).sum()) and math.isfinite(self.radius**2)):
+            raise ValueError(
+                f"SphereBarrier(center=..., radius={radius!r}): too large, h = ‖p − c‖² − r² would overflow"
+            )
+
+    def h_task(self, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        c = per_waypoint(self.center, p, 1)
+        if c.shape[-1] != p.shape[-1]:
+            raise ValueError(
+                f"SphereBarrier: center has {c.shape[-1]} components, the frame position has {p.shape[-1]}"
+            )
+        diff = p - c
+        return (diff * diff).sum(-1) - self.radius**2, 2.0 * diff
+
+    def __repr__(self) -> str:
+        return f"SphereBarrier(center={self.center.tolist()}, radius={self.radius}, frame={self.frame!r})"

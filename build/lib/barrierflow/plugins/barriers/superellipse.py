@@ -1,0 +1,48 @@
+"""Superellipse keep-out barrier ``h = Σ_d ((p_d − c_d)/r)^order − 1`` (the Maze2D peers' b₂)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+from barrierflow.plugins.barriers.base import Barrier, as_param, per_waypoint
+
+
+class SuperellipseBarrier(Barrier):
+    """Keep a frame outside the superellipse of even ``order`` and half-width ``radius``.
+
+    ``order=2`` is a sphere scaled to ``h = ‖p − c‖²/r² − 1``; SafeDiffuser's Maze2D
+    obstacle b₂ is ``order=4, radius=1``. An even order makes h convex, so its
+    linearisation never over-estimates it. ∂h/∂p = order (p − c)^{order−1} / r^order.
+    """
+
+    def __init__(
+        self, center: Sequence[float] | torch.Tensor, order: int = 4, radius: float = 1.0, frame: str | None = None
+    ) -> None:
+        super().__init__(frame)
+        self.center = as_param(center, "center", "SuperellipseBarrier")
+        if self.center.dim() == 0:
+            raise ValueError(f"SuperellipseBarrier(center={self.center.tolist()}): expected a point")
+        if isinstance(order, bool) or not isinstance(order, int) or order < 2 or order % 2:
+            raise ValueError(f"SuperellipseBarrier(order={order!r}): expected an even integer >= 2")
+        r = as_param(radius, "radius", "SuperellipseBarrier")
+        if r.numel() != 1 or float(r) <= 0:
+            raise ValueError(f"SuperellipseBarrier(radius={radius!r}): radius must be > 0")
+        self.order = order
+        self.radius = float(r)
+
+    def h_task(self, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        c = per_waypoint(self.center, p, 1)
+        if c.shape[-1] != p.shape[-1]:
+            raise ValueError(
+                f"SuperellipseBarrier: center has {c.shape[-1]} components, the frame position has {p.shape[-1]}"
+            )
+        d = (p - c) / self.radius
+        return (d**self.order).sum(-1) - 1.0, self.order * d ** (self.order - 1) / self.radius
+
+    def __repr__(self) -> str:
+        return (
+            f"SuperellipseBarrier(center={self.center.tolist()}, order={self.order}, radius={self.radius}, "
+            f"frame={self.frame!r})"
+        )

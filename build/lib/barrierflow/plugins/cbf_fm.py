@@ -1,0 +1,367 @@
+"""Barrier-enhanced flow matching (CBF-FM): the in-loop safety callback of Algorithm 1."""
+
+from __future__ import annotations
+
+import math
+import numbers
+import time
+from collections.abc import Sequence
+from typing import Literal
+
+import numpy as np
+import torch
+
+from barrierflow.flow import SamplerCallback, StepContext
+from barrierflow.kinematics import Kinematics
+from barrierflow.plugins.aggregate import chunk_barrier, chunk_barrier_value
+from barrierflow.plugins.barriers.base import Barrier
+from barrierflow.plugins.qp import RELAXED, SINGULAR, ChunkQP, project_halfspace
+from barrierflow.plugins.terms import Smoothing, VelocityBox
+
+MAX_KAPPA = 1e12  #: largest LSE sharpness κ (``eq_log_exp``) whose κ·h stays finite for any sane barrier value
+Condition = Literal["continuous", "discrete"]
+Recovery = Literal["none", "finite_time"]
+
+
+class CBFFM(SamplerCallback):
+    """Correct the flow velocity for τ ≥ τ_s so that the chunk barrier stays safe.
+
+    The chunk barrier h(z) is the LSE soft-min (``eq_log_exp``) of every barrier at every
+    waypoint, in physical units (through the sampler's action space). Per active step:
+
+    * ``condition="continuous"`` (the paper's ``eq_fm_cbf``): ∂h/∂z·(v + δ) ≥ −α h(z).
+      Guarantees h ≥ (h₀ − Mτ_s)e^{−α(1−τ_s)} for the exact ODE (Theorem 3); an Euler
+      step of size Δτ adds an O(Δτ²) error, which at π0's 10 steps with a concentrated
+      flow (v ≈ (x₁ − z)/(1 − τ)) can end chunks unsafe.
+    * ``condition="discrete"`` (ours, for few-step samplers): h(z_{k+1}) ≥ (1 − αΔτ) h(z_k)
+      for the Euler iterate itself, needs αΔτ < 1. The constraint is linearised at the
+      predicted iterate z + vΔτ and re-linearised at the new iterate up to ``sqp_iters``
+      times. Guarantee: the chunk barrier after the step is ≥ the target up to the final
+      linearisation residual (reported as ``cbf_residual``; exactly zero when h is affine
+      in z, e.g. one wall on a point robot and one waypoint), so by induction
+      h(z₁) ≥ (1 − αΔτ)^K h(z_{τ_s}); and min over waypoints ≥ h(z) (Theorem 1).
+
+    Without ``terms`` the step uses the closed form ``eq_qp_sol``; with
+    :class:`Smoothing` and/or :class:`VelocityBox` it solves ``eq_fm_cbf_const`` with a
+    structured active-set solver. If the box makes the barrier row infeasible the row is
+    relaxed with a large quadratic slack weight (``relax_weight``), flagged RELAXED and
+    counted in ``trace.summary["cbf_relaxed_steps"]``; a vanishing ∇h (Corollary 1's
+    singular case) is flagged SINGULAR and counted — never a crash or NaN.
+
+    When the chunk is unsafe at τ_s (h < 0, noise inside an obstacle) both conditions only
+    *approach* the safe set (h_{k+1} ≥ (1 − αΔτ)h_k with h < 0 stays negative).
+    ``recovery="finite_time"`` instead demands that h climb linearly to ``margin`` within
+    the remaining steps (discrete: target h_k + (margin − h_k)/K_left; continuous: rate
+    (margin − h)/(1 − τ)), reported per step as ``cbf_recovering``.
+    """
+
+    kind = "callback"
+
+    def __init__(
+        self,
+        barriers: Barrier | Sequence[Barrier],
+        kinematics: Kinematics | None = None,
+        alpha: float = 1.0,
+        kappa: float = 50.0,
+        tau_s: float = 0.5,
+        terms: Sequence[Smoothing | VelocityBox] = (),
+        condition: Condition = "continuous",
+        sqp_iters: int = 8,
+        recovery: Recovery = "none",
+        margin: float = 0.0,
+        relax_weight: float = 1e8,
+    ) -> None:
+        barriers = [barriers] if isinstance(barriers, Barrier) else list(barriers)
+        if not barriers:
+            raise ValueError("CBFFM(barriers=[]): at least one barrier is required")
+        for i, bar in enumerate(barriers):
+            if not isinstance(bar, Barrier):
+                raise ValueError(f"CBFFM(barriers[{i}]): expected a Barrier, got {type(bar).__name__}")
+        if not _finite_number(alpha) or alpha <= 0:
+            raise ValueError(f"CBFFM(alpha={alpha!r}): alpha must be > 0")
+        if not _finite_number(kappa) or not 0 < kappa <= MAX_KAPPA:
+            raise ValueError(
+                f"CBFFM(kappa={kappa!r}): kappa must lie in (0, {MAX_KAPPA:g}] (beyond, κ·h overflows and the "
+                "soft-min is numerically a hard min)"
+            )
+        if not _finite_number(tau_s) or not 0.0 <= tau_s <= 1.0:
+            raise ValueError(f"CBFFM(tau_s={tau_s!r}): tau_s must lie in [0, 1]")
+        if condition not in ("continuous", "discrete"):
+            raise ValueError(f"CBFFM(condition={condition!r}): expected 'continuous' or 'discrete'")
+        if recovery not in ("none", "finite_time"):
+            raise ValueError(f"CBFFM(recovery={recovery!r}): expected 'none' or 'finite_time'")
+        if not isinstance(sqp_iters, int) or sqp_iters < 1:
+            raise ValueError(f"CBFFM(sqp_iters={sqp_iters!r}): expected an integer >= 1")
+        if not _finite_number(margin) or margin < 0:
+            raise ValueError(f"CBFFM(margin={margin!r}): expected a number >= 0")
+        self.barriers = barriers
+        self.kinematics = kinematics
+        self.alpha = float(alpha)
+        self.kappa = float(kappa)
+        self.tau_s = float(tau_s)
+        self.condition = condition
+        self.sqp_iters = sqp_iters
+        self.recovery = recovery
+        self.margin = float(margin)
+        self.smoothing, self.box = _split_terms(terms)
+        self.qp = None
+        self._cut_qp = ChunkQP(relax_weight=relax_weight)
+        if self.smoothing is not None or self.box is not None:
+            self.qp = ChunkQP(
+                dt=(self.smoothing or self.box).dt,
+                smoothing=self.smoothing.weight if self.smoothing else 0.0,
+                relax_weight=relax_weight,
+                smooth_correction=self.smoothing is not None and self.smoothing.of == "correction",
+            )
+
+    # -- barrier evaluation -------------------------------------------------------------
+    def _kin(self, ctx: StepContext) -> Kinematics:
+        kin = self.kinematics or ctx.kinematics
+        if kin is None:
+            raise ValueError("CBFFM(kinematics=None): pass kinematics= or give the Sampler kinematics=")
+        return kin
+
+    def chunk_h(self, q: torch.Tensor, kin: Kinematics) -> torch.Tensor:
+        """Chunk barrier h(z) (B,) of physical chunks q (B, H, n)."""
+        return chunk_barrier_value(self.waypoint_h(q, kin), self.kappa)
+
+    def waypoint_h(self, q: torch.Tensor, kin: Kinematics) -> torch.Tensor:
+        """Exact per-waypoint barrier values (B, H, m) of every barrier."""
+        return torch.stack([bar.value(q, kin) for bar in self.barriers], dim=-1)
+
+    def chunk_h_and_grad(self, q: torch.Tensor, kin: Kinematics) -> tuple[torch.Tensor, torch.Tensor]:
+        """Chunk barrier (B,) and ∂h/∂z (B, H, n) (``eq_log_exp``, ``eq_log_exp_deriv``)."""
+        hs, gs = zip(*(bar.evaluate(q, kin) for bar in self.barriers), strict=True)
+        return chunk_barrier(torch.stack(hs, -1), torch.stack(gs, -2), self.kappa)
+
+    # -- hooks --------------------------------------------------------------------------
+    def on_sample_start(self, ctx: StepContext) -> None:
+        if self.condition == "discrete" and self.alpha * ctx.dtau >= 1.0:
+            raise ValueError(
+                f"CBFFM(alpha={self.alpha}): the discrete condition needs alpha·Δτ < 1, "
+                f"got {self.alpha * ctx.dtau:.3g} with {ctx.num_steps} steps; lower alpha or add steps"
+            )
+        kin = self._kin(ctx)
+        if self.box is not None:
+            bounds = self.box.bounds(ctx.action_space.dim)
+            self.qp.set_box(*bounds)
+            self._box_steps = tuple(b * self.box.dt for b in bounds)  # per-waypoint step limits
+            if self.box.from_state and ctx.robot_state is None:
+                raise ValueError("VelocityBox(from_state=True): pass robot_state= to Sampler.sample")
+        self._first_active = next(
+            (k for k in range(ctx.num_steps) if k * ctx.dtau >= self.tau_s - 1e-9), ctx.num_steps
+        )
+        q0 = ctx.action_space.to_physical(ctx.z).to(torch.float64)
+        self._h_prev = self.chunk_h(q0, kin)
+        self._h_start = self._h_prev
+        self._h_tau_s = None
+        self._decay = torch.zeros_like(self._h_prev)
+        self._relaxed = torch.zeros_like(self._h_prev, dtype=torch.long)
+        self._singular = torch.zeros_like(self._relaxed)
+        self._braked = torch.zeros_like(self._relaxed)
+        self._h_hold = None  # h of the chunk that holds the robot state, once per sample
+        self._active_steps = 0
+        self._warm = None
+
+    def on_velocity(self, ctx: StepContext) -> torch.Tensor | None:
+        kin = self._kin(ctx)
+        space = ctx.action_space
+        q = space.to_physical(ctx.z).to(torch.float64)
+        if ctx.step < self._first_active:
+            if ctx.step > 0:
+                self._track_decay(self.chunk_h(q, kin), ctx.dtau)
+            ctx.trace.log("h", self._h_prev)
+            ctx.trace.log("active", torch.zeros_like(self._h_prev, dtype=torch.bool))
+            return None
+        t0 = time.perf_counter()
+        h, grad = self.chunk_h_and_grad(q, kin)
+        if self._h_tau_s is None:
+            if ctx.step > 0:
+                self._track_decay(h, ctx.dtau)
+            self._h_tau_s = h
+        self._active_steps += 1
+        dq = space.velocity_to_physical(ctx.v).to(torch.float64)
+        y0 = q + dq * ctx.dtau
+        recovering = (h < 0) if self.recovery == "finite_time" else torch.zeros_like(h, dtype=torch.bool)
+        start = ctx.robot_state.to(torch.float64) if self.box is not None and self.box.from_state else None
+        if self.condition == "continuous":
+            result, y, residual, solve_s = self._continuous_step(ctx, q, h, grad, y0, recovering, start)
+        else:
+            result, y, residual, solve_s = self._discrete_step(ctx, kin, h, y0, recovering, start)
+        self._relaxed += (result.status == RELAXED).long()
+        self._singular += (result.status == SINGULAR).long()
+        delta_phys = (y - y0) / ctx.dtau
+        ctx.trace.log("h", h)
+        mu = result.mu if result.mu.dim() == 1 else result.mu.sum(1)
+        ctx.trace.log("active", (mu > 0) | (delta_phys.flatten(1).abs().amax(1) > 0))
+        ctx.trace.log("qp_status", result.status)
+        ctx.trace.log("solve_ms", solve_s * 1e3)
+        ctx.trace.log("cbf_ms", (time.perf_counter() - t0) * 1e3)
+        if residual is not None:
+            ctx.trace.log("cbf_residual", residual)
+        if self.recovery == "finite_time":
+            ctx.trace.log("cbf_recovering", recovering)
+        return space.velocity_from_physical(delta_phys).to(ctx.v.dtype)
+
+    def _continuous_step(self, ctx, q, h, grad, y0, recovering, start):
+        """``eq_fm_cbf``: ∂h/∂z·(v + δ) ≥ −α h, one row at the current chunk."""
+        rate = -self.alpha * h
+        if self.recovery == "finite_time":
+            rate = torch.where(recovering, torch.maximum(rate, (self.margin - h) / max(1.0 - ctx.tau, ctx.dtau)), rate)
+        b = (grad * q).flatten(1).sum(1) + rate * ctx.dtau
+        result, solve_s = self._solve(y0, grad, b, ctx.dtau, start)
+        return result, result.y, None, solve_s
+
+    def _discrete_step(self, ctx, kin, h, y0, recovering, start):
+        """h(z_{k+1}) ≥ (1 − αΔτ) h(z_k) on the Euler iterate, by cutting planes from z + vΔτ.
+
+        The first linearisation is at the terms-only iterate (the QP without a barrier row:
+        y0 itself unless a box or the paper's chunk smoothing moves it); a step whose
+        iterate already meets the target needs no cut.
+        """
+        target = (1.0 - self.alpha * ctx.dtau) * h
+        if self.recovery == "finite_time":
+            left = ctx.num_steps - ctx.step
+            target = torch.where(recovering, torch.maximum(target, h + (self.margin - h) / left), target)
+        if start is not None:
+            # A from-state box keeps the chunk near the robot: the level that holding the state
+            # keeps, h(hold), is always reachable, a higher one may not be.
+            if self._h_hold is None:
+                self._h_hold = self.chunk_h(start[:, None].expand_as(y0), kin)
+            target = torch.minimum(target, self._h_hold)
+        # Cuts aim a hair above the target: for a concave h the linearisation over-estimates
+        # h, and the small lift absorbs that once the iterates are close.
+        lift = 1e-7 * (1 + target.abs())
+        solve_s = 0.0
+        free = None
+        if (self.smoothing is None or self.smoothing.of == "correction") and self._in_box(y0, start):
+            base = y0  # the terms-only QP's solution is y0 itself: no solve
+        else:
+            free, solve_s = self._solve(y0, torch.zeros_like(y0), torch.full_like(h, -1.0), ctx.dtau, start)
+            base = free.y
+        y, h_y, g_y = base, *self.chunk_h_and_grad(base, kin)
+        rows_a, rows_b = [], []
+        result = None
+        for _ in range(self.sqp_iters):
+            unmet = h_y < target
+            if not bool(unmet.any()) or (result is not None and bool((result.status[unmet] == RELAXED).all())):
+                break  # met, or every unmet sample's cut is incompatible with the box: more cuts won't help
+            # Keep every linearisation, so a soft-min that switches waypoints between
+            # iterates keeps the earlier ones satisfied.
+            rows_a.append(g_y)
+            rows_b.append(target + lift - h_y + (g_y * y).flatten(1).sum(1))
+            if len(rows_a) == 1:
+                result, dt_solve = self._solve(y0, rows_a[0], rows_b[0], ctx.dtau, start)
+            else:
+                result, dt_solve = self._solve(y0, torch.stack(rows_a, 1), torch.stack(rows_b, 1), ctx.dtau, start)
+            solve_s += dt_solve
+            y = result.y
+            h_y, g_y = self.chunk_h_and_grad(y, kin)
+        if result is None:  # no cut was needed
+            result = free if free is not None else project_halfspace(y0, torch.zeros_like(y0), torch.full_like(h, -1.0))
+        if ctx.robot_state is not None and bool((h_y < target).any()):
+            y, h_y = self._brake(y, h_y, target, ctx.robot_state.to(y), kin)
+        return result, y, torch.relu(target - h_y), solve_s
+
+    def _in_box(self, y: torch.Tensor, start: torch.Tensor | None) -> bool:
+        """Whether every chunk's finite-difference velocities (from the state when anchored) are in the box."""
+        if self.box is None:
+            return True
+        lo, hi = (b.to(y) for b in self._box_steps)
+        steps = torch.diff(y if start is None else torch.cat([start[:, None], y], 1), dim=1)
+        return bool(((steps >= lo) & (steps <= hi)).all())
+
+    def _brake(self, y: torch.Tensor, h_y: torch.Tensor, target: torch.Tensor, state: torch.Tensor,
+               kin: Kinematics, grid: int = 8) -> tuple[torch.Tensor, torch.Tensor]:
+        """Where the cuts leave the target unmet, slow the chunk down towards holding the robot's
+        state: y(t) = hold + t(y − hold) with the largest t ∈ {0, 1/grid, …, 1} whose exact h meets
+        min(target, h(hold)). Holding is in every box that contains 0 and is safe whenever the
+        state is, so a chunk from a safe state always ends certified (counted as ``cbf_braked``)."""
+        B = y.shape[0]
+        hold = state[:, None].expand_as(y)
+        t = torch.linspace(1.0, 0.0, grid + 1, dtype=y.dtype)
+        cand = hold[:, None] + t.view(1, -1, 1, 1) * (y - hold)[:, None]
+        h_cand = self.chunk_h(cand.reshape(B * (grid + 1), *y.shape[1:]), kin).view(B, grid + 1)
+        need = torch.minimum(target, h_cand[:, -1])
+        ok = h_cand >= need[:, None]
+        ok[:, -1] = True
+        pick = ok.long().argmax(1)  # the largest t that meets it (t runs from 1 down to 0)
+        unmet = h_y < target
+        pick = torch.where(unmet, pick, torch.zeros_like(pick))
+        self._braked += (pick > 0).long()
+        rows = torch.arange(B)
+        return cand[rows, pick], h_cand[rows, pick]
+
+    def _track_decay(self, h_now: torch.Tensor, dtau: float) -> None:
+        """Empirical worst-case decay rate M of h before τ_s (Theorem 3)."""
+        self._decay = torch.maximum(self._decay, -(h_now - self._h_prev) / dtau)
+        self._h_prev = h_now
+
+    def _solve(self, y0, a, b, dtau, start):
+        """One barrier row: closed form (``eq_qp_sol``) or the QP; several rows: the QP."""
+        t0 = time.perf_counter()
+        if self.qp is None and a.dim() == 3:
+            result = project_halfspace(y0, a, b)
+        else:
+            qp = self.qp or self._cut_qp
+            result = qp.solve(y0, a, b, dtau, start=start, warm_start=self._warm)
+            self._warm = result.warm_start()
+        return result, time.perf_counter() - t0
+
+    def on_sample_end(self, ctx: StepContext) -> None:
+        kin = self._kin(ctx)
+        q = ctx.action_space.to_physical(ctx.z).to(torch.float64)
+        per_waypoint = self.waypoint_h(q, kin)
+        h_end = chunk_barrier_value(per_waypoint, self.kappa)
+        tau_s = self._first_active * ctx.dtau
+        start_level = self._h_start - self._decay * tau_s
+        k_active = self._active_steps
+        ctx.trace.summary.update(
+            {
+                "h_start": self._h_start,
+                "h_tau_s": self._h_tau_s if self._h_tau_s is not None else h_end,
+                "h_end": h_end,
+                "min_h_end": per_waypoint.flatten(1).amin(1),
+                "decay_M": self._decay,
+                "theorem3_bound": start_level * math.exp(-self.alpha * (1.0 - tau_s)),
+                "discrete_bound": start_level * (1.0 - self.alpha * ctx.dtau) ** k_active
+                if self.alpha * ctx.dtau < 1
+                else torch.full_like(h_end, float("nan")),
+                "cbf_relaxed_steps": self._relaxed,
+                "cbf_singular_steps": self._singular,
+                "cbf_braked_steps": self._braked,
+                "cbf_condition": self.condition,
+                "cbf_tau_s_effective": tau_s,
+            }
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"CBFFM(barriers={self.barriers}, alpha={self.alpha}, kappa={self.kappa}, tau_s={self.tau_s}, "
+            f"condition={self.condition!r}, terms={[t for t in (self.smoothing, self.box) if t]})"
+        )
+
+
+def _finite_number(x: object) -> bool:
+    """A finite real scalar: Python, NumPy or a one-element tensor (not a bool)."""
+    if isinstance(x, torch.Tensor):
+        return x.numel() == 1 and not x.dtype.is_complex and x.dtype != torch.bool and bool(torch.isfinite(x))
+    return isinstance(x, numbers.Real) and not isinstance(x, bool | np.bool_) and math.isfinite(x)
+
+
+def _split_terms(terms: Sequence[Smoothing | VelocityBox]) -> tuple[Smoothing | None, VelocityBox | None]:
+    smoothing = box = None
+    for i, term in enumerate(terms):
+        if isinstance(term, Smoothing):
+            if smoothing is not None:
+                raise ValueError("CBFFM(terms=...): at most one Smoothing term")
+            smoothing = term
+        elif isinstance(term, VelocityBox):
+            if box is not None:
+                raise ValueError("CBFFM(terms=...): at most one VelocityBox term")
+            box = term
+        else:
+            raise ValueError(f"CBFFM(terms[{i}]): expected Smoothing or VelocityBox, got {type(term).__name__}")
+    if smoothing and box and not math.isclose(smoothing.dt, box.dt):
+        raise ValueError(f"CBFFM(terms=...): Smoothing.dt={smoothing.dt} and VelocityBox.dt={box.dt} must agree")
+    return smoothing, box

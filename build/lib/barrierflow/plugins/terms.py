@@ -1,0 +1,80 @@
+"""QP terms of ``eq_fm_cbf_const``: chunk smoothing and a velocity box.
+
+Both use the robot's control period ``dt`` (= 1/fps) in the finite-difference matrix D
+(``eq_joint_ang``), not the denoising step Δτ.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+
+
+def _positive(value: float, name: str, owner: str) -> float:
+    if not isinstance(value, int | float) or isinstance(value, bool) or not value > 0 or value == float("inf"):
+        raise ValueError(f"{owner}({name}={value!r}): must be a finite number > 0")
+    return float(value)
+
+
+@dataclass(frozen=True)
+class Smoothing:
+    """Smoothing cost with weight λ on the next iterate y = z + (v + δ)Δτ.
+
+    ``of="correction"`` (default): ``λ‖D(y − y0)‖²`` with y0 = z + vΔτ — the correction is
+    spread smoothly along the chunk (a detour, not a dent at one waypoint) and an inactive
+    barrier leaves the policy's chunk exactly as it is. ``of="chunk"``: the paper's
+    ``λ‖D y‖²`` (``eq_fm_cbf_const``), which also low-passes the policy's own motion at
+    every active step.
+    """
+
+    weight: float
+    dt: float
+    of: str = "correction"
+
+    kind = "term"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.weight, int | float) or not self.weight >= 0:
+            raise ValueError(f"Smoothing(weight={self.weight!r}): must be a number >= 0")
+        _positive(self.dt, "dt", "Smoothing")
+        if self.of not in ("correction", "chunk"):
+            raise ValueError(f"Smoothing(of={self.of!r}): expected 'correction' or 'chunk'")
+
+
+@dataclass(frozen=True)
+class VelocityBox:
+    """Constraint ``vmin ≤ D y ≤ vmax`` per joint (scalars or one value per joint).
+
+    With ``from_state=True`` the first waypoint's velocity from the robot's current joint
+    state (``robot_state`` passed to ``Sampler.sample``) is bounded too, so a chunk cannot
+    start with a jump; the box can then be incompatible with the barrier (see CBFFM).
+    """
+
+    vmin: float | Sequence[float]
+    vmax: float | Sequence[float]
+    dt: float
+    from_state: bool = False
+
+    kind = "term"
+
+    def __post_init__(self) -> None:
+        _positive(self.dt, "dt", "VelocityBox")
+        lo = torch.as_tensor(self.vmin, dtype=torch.float64).flatten()
+        hi = torch.as_tensor(self.vmax, dtype=torch.float64).flatten()
+        if not (torch.isfinite(lo).all() and torch.isfinite(hi).all()):
+            raise ValueError(f"VelocityBox(vmin={self.vmin!r}, vmax={self.vmax!r}): bounds must be finite")
+        if lo.numel() != hi.numel() and 1 not in (lo.numel(), hi.numel()):
+            raise ValueError(f"VelocityBox: vmin has {lo.numel()} values, vmax {hi.numel()}")
+        if (lo > hi).any():
+            raise ValueError(f"VelocityBox(vmin={self.vmin!r}, vmax={self.vmax!r}): need vmin <= vmax")
+
+    def bounds(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-joint ``(vmin, vmax)`` tensors of length n."""
+        lo = torch.as_tensor(self.vmin, dtype=torch.float64).flatten()
+        hi = torch.as_tensor(self.vmax, dtype=torch.float64).flatten()
+        for name, t in (("vmin", lo), ("vmax", hi)):
+            if t.numel() not in (1, n):
+                raise ValueError(f"VelocityBox({name}=...): expected 1 or {n} values (one per joint), got {t.numel()}")
+        return lo.expand(n).clone(), hi.expand(n).clone()

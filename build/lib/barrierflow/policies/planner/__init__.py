@@ -1,0 +1,1 @@
+"""A flow-matching trajectory planner (temporal U-Net, Diffuser-style) for Maze2D."""

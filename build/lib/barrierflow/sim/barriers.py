@@ -1,0 +1,72 @@
+"""Barrier values measured by the simulator from MuJoCo's own site positions.
+
+Deliberately independent of :mod:`barrierflow.plugins`: the plugins compute h(q) from
+pytorch-kinematics for the sampler; these read ``data.site_xpos`` after physics, so safety is
+measured by the simulator. Specs use the recipe's ``safety.barriers`` form.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import mujoco
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SimBarrier:
+    """One barrier: sphere ``h = ||p - c||^2 - r^2`` or wall ``h = <n, p> - d`` on a site."""
+
+    name: str
+    kind: str
+    frame: str
+    center: np.ndarray | None = None
+    radius: float = 0.0
+    normal: np.ndarray | None = None
+    offset: float = 0.0
+
+    def h(self, p: np.ndarray) -> float:
+        """Barrier value at world position ``p`` (>= 0 is safe)."""
+        if self.kind == "sphere":
+            diff = p - self.center
+            return float(diff @ diff - self.radius**2)
+        return float(self.normal @ p - self.offset)
+
+
+def parse_barriers(specs: list[dict[str, Any]], model: mujoco.MjModel) -> list[SimBarrier]:
+    """Barriers from recipe specs; each ``frame`` must be a site of ``model``."""
+    out = []
+    sites = {model.site(i).name for i in range(model.nsite)}
+    for i, spec in enumerate(specs):
+        kind = spec.get("type")
+        frame = spec.get("frame")
+        where = f"barriers[{i}]"
+        if frame not in sites:
+            raise ValueError(
+                f"{where}.frame={frame!r}: not a site of the scene; sites: {sorted(sites)}"
+            )
+        name = spec.get("name", f"{kind}_{i}")
+        if kind == "sphere":
+            center = np.asarray(spec["center"], dtype=np.float64)
+            radius = float(spec["radius"])
+            if center.shape != (3,) or radius <= 0:
+                raise ValueError(
+                    f"{where}: sphere needs center [x, y, z] and radius > 0, got {spec}"
+                )
+            out.append(SimBarrier(name, "sphere", frame, center=center, radius=radius))
+        elif kind == "wall":
+            normal = np.asarray(spec["normal"], dtype=np.float64)
+            if normal.shape != (3,) or not np.isclose(np.linalg.norm(normal), 1.0):
+                raise ValueError(f"{where}: wall needs a unit normal [nx, ny, nz], got {spec}")
+            out.append(SimBarrier(name, "wall", frame, normal=normal, offset=float(spec["offset"])))
+        else:
+            raise ValueError(f"{where}.type={kind!r}: the simulator measures 'sphere' and 'wall'")
+    return out
+
+
+def measure(
+    barriers: list[SimBarrier], model: mujoco.MjModel, data: mujoco.MjData
+) -> dict[str, float]:
+    """h for every barrier at the current simulator state (after ``mj_step``/``mj_forward``)."""
+    return {b.name: b.h(data.site(b.frame).xpos) for b in barriers}

@@ -1,0 +1,341 @@
+"""Scripted-expert rollouts written as a LeRobotDataset v3 with LeRobot's own API.
+
+Features: ``observation.state`` and ``action`` (float32, the robot's boundary units, see
+:mod:`barrierflow.sim.robots`), ``observation.images.<camera>`` (PNG ``image`` features, HWC
+uint8, or ``video``), optionally ``observation.environment_state`` (float32 object poses,
+layout in the feature's ``names``), and the task string. Failed expert episodes are dropped
+and the next seed is tried. Every saved episode is committed (:mod:`barrierflow.sim.commit`):
+the dataset is finalised after it, so a Ctrl-C, a crash or ``kill -9`` loses at most the
+episode in progress. ``resume=True`` rolls an interrupted save back to the last commit,
+checks that the recipe writes the same dataset (fps, robot, recipe, features with their
+shapes and names) before any rollout, and continues with the next seed.
+
+This is library code: it raises, returns and reports through callbacks. Interruption is a
+``stop`` event the caller sets (``barrierflow collect`` sets it on the first Ctrl-C); the
+episode in progress is then dropped and every committed one kept.
+"""
+
+from __future__ import annotations
+
+import shutil
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from barrierflow.config.recipe import Recipe
+from barrierflow.sim import commit
+from barrierflow.sim.gl import check_renderer, default_backend
+from barrierflow.training.checkpoint import check_writable
+from barrierflow.training.lerobot_data import check_dataset
+
+#: features LeRobot adds to every dataset itself
+_LEROBOT_FEATURES = ("timestamp", "frame_index", "episode_index", "index", "task_index")
+
+
+@dataclass
+class CollectResult:
+    """What a collection run did."""
+
+    root: Path
+    episodes: int  # episodes in the dataset now
+    new_episodes: int
+    frames: int
+    attempts: int
+    successes: int
+    violating: int  # new episodes whose min h over the episode was < 0
+    seconds: float
+    interrupted: bool = False
+    per_episode: list[dict[str, Any]] = field(default_factory=list)
+    repaired: list[str] = field(default_factory=list)  # what resuming rolled back (an interrupted save)
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready summary."""
+        return {
+            "root": str(self.root),
+            "episodes": self.episodes,
+            "new_episodes": self.new_episodes,
+            "frames": self.frames,
+            "attempts": self.attempts,
+            "expert_success_rate": self.successes / max(self.attempts, 1),
+            "violation_rate": self.violating / max(self.new_episodes, 1),
+            "episodes_per_s": self.new_episodes / max(self.seconds, 1e-9),
+            "interrupted": self.interrupted,
+        }
+
+
+def make_env(recipe: Recipe, **overrides: Any):
+    """The recipe's scene as a gymnasium env (its barriers from ``safety.barriers``)."""
+    import gymnasium as gym
+
+    from barrierflow.sim import ENV_IDS
+
+    cfg = recipe.env
+    if not cfg.task:
+        raise ValueError(
+            f"recipe {recipe.name!r}: env.task is empty; collect needs a barrierflow scene, "
+            f"one of {sorted(ENV_IDS)}"
+        )
+    if cfg.task not in ENV_IDS:
+        raise ValueError(f"env.task={cfg.task!r}: unknown task; known tasks: {sorted(ENV_IDS)}")
+    barriers = list(recipe.safety.barriers) or None
+    return gym.make(ENV_IDS[cfg.task], **{**cfg.env_kwargs(barriers), **overrides})
+
+
+def dataset_features(env: Any, environment_state: bool, use_videos: bool) -> dict[str, dict]:
+    """LeRobot feature spec for ``env``'s observations and actions."""
+    base = env.unwrapped
+    names = base.robot.names
+    dof = base.robot.dof
+    feats: dict[str, dict] = {
+        "observation.state": {"dtype": "float32", "shape": (dof,), "names": names},
+        "action": {"dtype": "float32", "shape": (dof,), "names": names},
+    }
+    if environment_state:
+        feats["observation.environment_state"] = {
+            "dtype": "float32",
+            "shape": (len(base.env_state_names),),
+            "names": list(base.env_state_names),
+        }
+    h, w = base.image_size
+    for cam in base.cameras:
+        feats[f"observation.images.{cam}"] = {
+            "dtype": "video" if use_videos else "image",
+            "shape": (h, w, 3),
+            "names": ["height", "width", "channels"],
+        }
+    return feats
+
+
+def prepare_out(out: Path, overwrite: bool, resume: bool) -> bool:
+    """Check ``out``; returns True when an existing dataset is to be resumed."""
+    if overwrite and resume:
+        raise ValueError("overwrite and resume exclude each other")
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"out={str(out)!r}: exists and is not a directory")
+    non_empty = out.is_dir() and any(out.iterdir())
+    if resume:
+        if not (out / "meta" / "info.json").is_file():
+            raise ValueError(f"resume: {str(out)!r} holds no LeRobot dataset (meta/info.json)")
+        check_writable(out, "out")
+        return True
+    if non_empty and not overwrite:
+        raise ValueError(
+            f"out={str(out)!r} exists and is not empty; overwrite it (replace the dataset) "
+            "or resume it (continue the dataset)"
+        )
+    check_writable(out, "out")
+    if non_empty and not (out / "meta" / "info.json").is_file():
+        raise ValueError(f"overwrite: {str(out)!r} holds no LeRobot dataset (meta/info.json); refusing to delete it")
+    if non_empty:
+        shutil.rmtree(out)
+    elif out.is_dir():
+        out.rmdir()  # LeRobotDataset.create wants to make the directory itself
+    return False
+
+
+def run_episode(env: Any, expert: Any, seed: int) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """One expert rollout: frames (obs before the action, the action) and a summary."""
+    frames, summary = run_episode_interruptible(env, expert, seed, threading.Event())
+    assert frames is not None
+    return frames, summary
+
+
+def collect(
+    recipe: Recipe,
+    out: str | Path,
+    episodes: int | None = None,
+    overwrite: bool = False,
+    resume: bool = False,
+    stop: threading.Event | None = None,
+    on_episode: Callable[[CollectResult], None] | None = None,
+) -> CollectResult:
+    """Collect expert episodes of ``recipe`` into a LeRobotDataset at ``out``.
+
+    Args:
+        recipe: the scene (``env``), its barriers (``safety.barriers``) and the dataset settings.
+        out: the dataset root; must be empty or absent unless ``overwrite`` or ``resume``.
+        episodes: episodes the dataset should hold in total (default ``dataset.episodes``).
+        overwrite: replace the dataset in ``out``.
+        resume: continue the dataset in ``out``; everything that would make it inconsistent
+            (fps, robot, recipe, features) is refused before any rollout.
+        stop: set it to stop after the current step; the unfinished episode is dropped.
+        on_episode: called with the running result after every committed episode.
+
+    Returns:
+        What the run did (``interrupted`` when ``stop`` ended it).
+    """
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from barrierflow.sim.experts import make_expert
+
+    default_backend()
+    import datasets as hf_datasets
+
+    hf_datasets.disable_progress_bars()
+    out = Path(out).expanduser().resolve()
+    n_target = int(episodes if episodes is not None else recipe.dataset.episodes)
+    if n_target <= 0:
+        raise ValueError(f"episodes={n_target}: must be > 0")
+    stop = stop or threading.Event()
+    env = make_env(recipe)  # unknown task/robot fail here, before touching out
+    base = env.unwrapped
+    if base.cameras:
+        check_renderer(base.model)
+    is_resume = prepare_out(out, overwrite, resume)
+    dcfg = recipe.dataset
+    repo_id = dcfg.repo_id or f"barrierflow/{recipe.name}"
+    features = dataset_features(env, dcfg.environment_state, dcfg.use_videos)
+
+    def reopen() -> Any:
+        return LeRobotDataset.resume(repo_id, root=out, image_writer_threads=dcfg.image_writer_threads)
+
+    repaired: list[str] = []
+    if is_resume:
+        repaired = commit.rollback(out)
+        check_dataset(out, "out")
+        state = commit.read_progress(out)
+        check_resumable(out, recipe, features, base.robot.name, state)
+        ds = reopen()
+    else:
+        try:
+            ds = LeRobotDataset.create(
+                repo_id,
+                fps=recipe.env.fps,
+                features=features,
+                root=out,
+                robot_type=base.robot.name,
+                use_videos=dcfg.use_videos,
+                image_writer_threads=dcfg.image_writer_threads,
+            )
+        except PermissionError as err:
+            raise ValueError(f"out={str(out)!r}: cannot write ({err})") from err
+        ds.finalize()
+        commit.write_commit(out, dcfg.seed, recipe.name, 0)
+        state = {}
+        ds = reopen()
+    done = int(ds.meta.total_episodes)
+    next_seed = int(state.get("next_seed", dcfg.seed + done))
+    expert = make_expert(env)
+    result = CollectResult(out, done, 0, 0, 0, 0, 0, 0.0, repaired=list(repaired))
+    t0 = time.perf_counter()
+    try:
+        while result.episodes < n_target and not stop.is_set():
+            seed = next_seed
+            frames, summary = run_episode_interruptible(env, expert, seed, stop)
+            if frames is None:
+                break
+            next_seed += 1
+            result.attempts += 1
+            if not summary["success"]:
+                commit.write_progress(out, {**commit.read_progress(out), "next_seed": next_seed})
+                continue
+            result.successes += 1
+            for fr in frames:
+                ds.add_frame(_frame(fr, summary["task"], dcfg.environment_state))
+            ds.save_episode()
+            ds.finalize()  # parquet footers and episode metadata on disk: readable from here on
+            result.episodes += 1
+            commit.write_commit(out, next_seed, recipe.name, result.episodes)
+            result.new_episodes += 1
+            result.frames += summary["frames"]
+            result.violating += summary["h_min"] < 0
+            result.per_episode.append(summary)
+            if on_episode is not None:
+                on_episode(result)
+            if result.episodes < n_target and not stop.is_set():
+                ds = reopen()
+    finally:
+        result.interrupted = stop.is_set()
+        if ds.has_pending_frames():
+            ds.clear_episode_buffer()
+        ds.finalize()
+        result.seconds = time.perf_counter() - t0
+        env.close()
+    return result
+
+
+def _frame(step: dict[str, Any], task: str, environment_state: bool) -> dict[str, Any]:
+    """One LeRobot frame from a rollout step."""
+    obs = step["obs"]
+    frame: dict[str, Any] = {
+        "observation.state": np.asarray(obs["agent_pos"], dtype=np.float32),
+        "action": np.asarray(step["action"], dtype=np.float32),
+        "task": task,
+    }
+    if environment_state:
+        frame["observation.environment_state"] = obs["environment_state"]
+    for cam, img in obs.get("pixels", {}).items():
+        frame[f"observation.images.{cam}"] = img
+    return frame
+
+
+def check_resumable(
+    root: Path, recipe: Recipe, features: dict[str, dict], robot: str, progress: dict[str, Any]
+) -> None:
+    """Raise a ValueError naming every difference between the dataset at ``root`` and what
+    ``recipe`` would write (fps, robot, recipe name, features with dtype/shape/names)."""
+    from barrierflow.training.lerobot_data import read_json_file
+
+    info = read_json_file(root / "meta" / "info.json", "dataset info")
+    diffs = []
+    if info.get("fps") != recipe.env.fps:
+        diffs.append(f"fps {info.get('fps')} (recipe env.fps={recipe.env.fps})")
+    if info.get("robot_type") != robot:
+        diffs.append(f"robot {info.get('robot_type')!r} (recipe robot {robot!r})")
+    if progress.get("recipe", recipe.name) != recipe.name:
+        diffs.append(f"recipe {progress['recipe']!r} (resuming with {recipe.name!r})")
+    stored = {k: v for k, v in info.get("features", {}).items() if k not in _LEROBOT_FEATURES}
+    for key in sorted(set(stored) | set(features)):
+        if key not in features:
+            diffs.append(f"feature {key!r} that this recipe does not write")
+        elif key not in stored:
+            diffs.append(f"no feature {key!r} that this recipe writes")
+        else:
+            for attr in ("dtype", "shape", "names"):
+                have, want = stored[key].get(attr), features[key].get(attr)
+                if attr == "shape":
+                    have, want = list(have or ()), list(want)
+                if have != want:
+                    if attr == "names" and have and want:  # long lists: the first difference
+                        i = next((i for i, (x, y) in enumerate(zip(have, want, strict=False)) if x != y), 0)
+                        have, want = f"[{i}]={have[i]!r}…", f"[{i}]={want[i]!r}…"
+                    diffs.append(f"{key} {attr} {have} (recipe: {want})")
+    if diffs:
+        raise ValueError(
+            f"resume: the dataset in {str(root)!r} differs from what recipe {recipe.name!r} writes: "
+            + "; ".join(diffs)
+            + ". Resume with the same recipe and overrides, or collect into a new output directory"
+        )
+
+
+def run_episode_interruptible(
+    env: Any, expert: Any, seed: int, stop: threading.Event
+) -> tuple[list[dict[str, Any]] | None, dict[str, Any]]:
+    """:func:`run_episode` that gives up (returns ``None`` frames) once ``stop`` is set."""
+    obs, info = env.reset(seed=seed)
+    expert.reset()
+    frames = []
+    h_min = info["h_min"]
+    while True:
+        if stop.is_set():
+            return None, {}
+        action = expert.act()
+        frames.append({"obs": obs, "action": action})
+        obs, _, terminated, truncated, info = env.step(action)
+        h_min = min(h_min, info["h_min"])
+        if terminated or truncated:
+            break
+    return frames, {
+        "seed": seed,
+        "success": bool(info["is_success"]),
+        "frames": len(frames),
+        "h_min": h_min,
+        "task": env.unwrapped.task,
+        "scenario": getattr(env.unwrapped, "scenario", None),
+    }

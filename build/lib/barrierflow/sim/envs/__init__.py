@@ -1,0 +1,1 @@
+"""The scenes as gymnasium environments (one module a scene, one shared base)."""

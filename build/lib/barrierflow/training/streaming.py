@@ -1,0 +1,140 @@
+"""A LeRobotDataset read on demand, so ``fit``'s memory does not grow with the frames.
+
+Numeric columns (state, actions, indices: a few dozen bytes a frame) are read once with
+pyarrow; images stay in the parquet files and are decoded per item from the row group that
+holds them. The compressed bytes of recently used row groups are kept in an LRU cache
+bounded by ``cache_mb`` (per DataLoader worker). Items are what ``LeRobotDataset[i]``
+returns (delta-indexed features clamped to the episode, ``<key>_is_pad``, the task string),
+images as float CHW in [0, 1].
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+_INDEX_COLUMNS = ("index", "episode_index", "frame_index", "timestamp", "task_index")
+
+
+class StreamedDataset(torch.utils.data.Dataset):
+    """Frames of ``episodes`` of the local dataset ``meta`` (a ``LeRobotDatasetMetadata``),
+    with ``delta_indices`` (``{feature: [frame offsets]}``) as LeRobot applies them."""
+
+    def __init__(
+        self, meta: Any, episodes: list[int], delta_indices: dict[str, list[int]] | None, cache_mb: float = 256
+    ) -> None:
+        import pyarrow.parquet as pq
+
+        if meta.video_keys:
+            raise ValueError(f"StreamedDataset: video features {meta.video_keys} are not supported; use train.cache")
+        if cache_mb < 0:
+            raise ValueError(f"cache_mb={cache_mb}: must be >= 0")
+        self.meta, self.root = meta, Path(meta.root)
+        self.deltas = {k: np.asarray(v, dtype=np.int64) for k, v in (delta_indices or {}).items()}
+        self.image_keys = list(meta.image_keys)
+        self.numeric_keys = [
+            k for k, f in meta.features.items()
+            if f["dtype"] not in ("image", "video", "string") and k not in _INDEX_COLUMNS
+        ]
+        self.cache_bytes = int(cache_mb * 2**20)
+        wanted = set(episodes)
+        numeric: dict[str, list[np.ndarray]] = {k: [] for k in (*_INDEX_COLUMNS, *self.numeric_keys)}
+        self._where: list[tuple[int, int, int]] = []  # row -> (file, row group, offset in it)
+        self.files = sorted(self.root.glob("data/*/*.parquet"))
+        for fi, path in enumerate(self.files):
+            pf = pq.ParquetFile(path)
+            for rg in range(pf.num_row_groups):
+                table = pf.read_row_group(rg, columns=list(numeric))
+                ep = table.column("episode_index").to_numpy()
+                keep = np.flatnonzero(np.isin(ep, list(wanted)))
+                for k in numeric:
+                    numeric[k].append(_column_array(table.column(k))[keep])
+                self._where += [(fi, rg, int(i)) for i in keep]
+        self.columns = {k: np.concatenate(v) if v else np.zeros(0) for k, v in numeric.items()}
+        self._row_of = {int(a): r for r, a in enumerate(self.columns["index"])}
+        self._bounds = {
+            int(e): (int(meta.episodes[int(e)]["dataset_from_index"]), int(meta.episodes[int(e)]["dataset_to_index"]))
+            for e in np.unique(self.columns["episode_index"])
+        }
+        self._tasks = {int(i): name for name, i in zip(meta.tasks.index, meta.tasks["task_index"], strict=True)}
+        self._cache: OrderedDict[tuple[int, int, str], list[bytes]] = OrderedDict()
+        self._cached = 0
+        self._files: dict[int, Any] = {}
+
+    def __len__(self) -> int:
+        return len(self._where)
+
+    def __getitem__(self, r: int) -> dict[str, Any]:
+        c = self.columns
+        absolute, episode = int(c["index"][r]), int(c["episode_index"][r])
+        item: dict[str, Any] = {k: torch.as_tensor(c[k][r]) for k in (*_INDEX_COLUMNS, *self.numeric_keys)}
+        item["timestamp"] = item["timestamp"].float()
+        start, end = self._bounds[episode]
+        for key, offsets in self.deltas.items():
+            want = absolute + offsets
+            rows = [self._row_of[int(a)] for a in np.clip(want, start, end - 1)]
+            item[key] = torch.as_tensor(np.stack([c[key][i] for i in rows]))
+            item[f"{key}_is_pad"] = torch.as_tensor((want < start) | (want >= end))
+        for key in self.image_keys:
+            item[key] = self._image(r, key)
+        item["task"] = self._tasks[int(c["task_index"][r])]
+        return item
+
+    def _image(self, r: int, key: str) -> torch.Tensor:
+        from torchvision.io import ImageReadMode, decode_image
+
+        fi, rg, offset = self._where[r]
+        encoded = torch.frombuffer(bytearray(self._row_group_images(fi, rg, key)[offset]), dtype=torch.uint8)
+        return decode_image(encoded, mode=ImageReadMode.RGB).float().div_(255)  # lossless: PIL's pixels
+
+    def _row_group_images(self, fi: int, rg: int, key: str) -> list[bytes]:
+        """The encoded images of ``key`` in row group ``rg`` of file ``fi`` (LRU-cached)."""
+        import pyarrow.parquet as pq
+
+        slot = (fi, rg, key)
+        if slot in self._cache:
+            self._cache.move_to_end(slot)
+            return self._cache[slot]
+        if fi not in self._files:
+            self._files[fi] = pq.ParquetFile(self.files[fi])
+        column = self._files[fi].read_row_group(rg, columns=[key]).column(key)
+        images = [v["bytes"] for v in column.to_pylist()]
+        size = sum(len(b) for b in images)
+        if size <= self.cache_bytes:
+            self._cache[slot] = images
+            self._cached += size
+            while self._cached > self.cache_bytes:
+                _, old = self._cache.popitem(last=False)
+                self._cached -= sum(len(b) for b in old)
+        return images
+
+    def __getstate__(self) -> dict[str, Any]:
+        """DataLoader workers start with an empty cache and their own file handles."""
+        state = dict(self.__dict__)
+        state["_cache"], state["_cached"], state["_files"] = OrderedDict(), 0, {}
+        return state
+
+
+def _column_array(column: Any) -> np.ndarray:
+    """A pyarrow column as a numpy array of its own dtype (list columns as ``(rows, n)``)."""
+    import pyarrow as pa
+
+    arr = column.combine_chunks()
+    if pa.types.is_list(arr.type) or pa.types.is_fixed_size_list(arr.type) or pa.types.is_large_list(arr.type):
+        return arr.flatten().to_numpy(zero_copy_only=False).reshape(len(arr), -1)
+    return arr.to_numpy(zero_copy_only=False)
+
+
+def streamed_datasets(
+    meta: Any, delta_indices: dict[str, list[int]], val_fraction: float, cache_mb: float = 256
+) -> tuple[StreamedDataset, StreamedDataset | None]:
+    """``(train, val)`` with the episode split of :func:`~barrierflow.training.lerobot_data.load_datasets`."""
+    from barrierflow.training.lerobot_data import split_episodes
+
+    train_eps, val_eps = split_episodes(meta.total_episodes, val_fraction)
+    train = StreamedDataset(meta, train_eps, delta_indices, cache_mb)
+    return train, (StreamedDataset(meta, val_eps, delta_indices, cache_mb) if val_eps else None)
