@@ -8,8 +8,12 @@ padding the robot never sees. Velocities and corrections transform by the chain 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import torch
+
+#: the bounds each range mode of LeRobot's normaliser maps onto [-1, 1]
+RANGE_KEYS = {"MIN_MAX": ("min", "max"), "QUANTILES": ("q01", "q99"), "QUANTILE10": ("q10", "q90")}
 
 
 class ActionSpace:
@@ -47,27 +51,31 @@ class ActionSpace:
 
     @classmethod
     def from_stats(
-        cls, mode: str, stats: Mapping[str, Sequence[float] | torch.Tensor], policy_dim: int | None = None
+        cls,
+        mode: Any,
+        stats: Mapping[str, Sequence[float] | torch.Tensor],
+        policy_dim: int | None = None,
+        eps: float = 1e-8,
     ) -> ActionSpace:
-        """From LeRobot-style normalisation stats: ``MEAN_STD``, ``MIN_MAX`` or ``QUANTILES``.
+        """The inverse of LeRobot's normalisation ``mode`` (a ``NormalizationMode`` or its name:
+        IDENTITY, MEAN_STD, MIN_MAX, QUANTILES, QUANTILE10) with stats ``stats``, through the one
+        :func:`inverse_affine` every policy uses; ``eps`` is the normaliser's zero-range value.
 
-        The maps invert LeRobot's normalisers: MEAN_STD ``x = z·std + mean``; MIN_MAX and
-        QUANTILES map ``[-1, 1]`` onto ``[min, max]`` / ``[q01, q99]``.
+        Args:
+            mode: the normalisation mode.
+            stats: per-dimension stats (``mean``/``std``, ``min``/``max``, ``q01``/``q99``, ...).
+            policy_dim: the policy's (padded) action width; None: the stats' width.
+            eps: what LeRobot's normaliser divides by where a range is zero.
+
+        Returns:
+            The ActionSpace with ``physical = normalised · scale + shift``.
         """
-        def get(key: str) -> torch.Tensor:
-            if key not in stats:
-                raise ValueError(f"stats: mode {mode} needs key {key!r}, got {sorted(stats)}")
-            return torch.as_tensor(stats[key], dtype=torch.float64).flatten()
-
-        mode = mode.upper()
-        if mode == "IDENTITY":
-            return cls(torch.ones_like(get("mean")), policy_dim=policy_dim)
-        if mode == "MEAN_STD":
-            return cls(get("std"), get("mean"), policy_dim)
-        if mode in ("MIN_MAX", "QUANTILES"):
-            lo, hi = (get("min"), get("max")) if mode == "MIN_MAX" else (get("q01"), get("q99"))
-            return cls((hi - lo) / 2, (hi + lo) / 2, policy_dim)
-        raise ValueError(f"mode={mode!r}: expected IDENTITY, MEAN_STD, MIN_MAX or QUANTILES")
+        if _mode_name(mode) == "IDENTITY":
+            if "mean" not in stats:
+                raise ValueError(f"stats: mode IDENTITY needs key 'mean' (for the width), got {sorted(stats)}")
+            width = torch.as_tensor(stats["mean"]).numel()
+            return cls(torch.ones(width, dtype=torch.float64), policy_dim=policy_dim)
+        return cls(*inverse_affine(stats, mode, eps, "action"), policy_dim)
 
     def _cast(self, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         key = (like.dtype, like.device)
@@ -110,3 +118,43 @@ class ActionSpace:
 def _pad(x: torch.Tensor, width: int) -> torch.Tensor:
     pad = width - x.shape[-1]
     return torch.cat([x, x.new_zeros(*x.shape[:-1], pad)], dim=-1) if pad else x
+
+
+def _mode_name(mode: Any) -> str:
+    return str(getattr(mode, "value", mode)).upper()
+
+
+def inverse_affine(
+    stats: Mapping[str, Any], mode: Any, eps: float, name: str, std_eps: float = 0.0
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(scale, shift)`` with ``x = normalised · scale + shift``: the inverse of LeRobot's
+    normalisation ``mode`` (a ``NormalizationMode`` or its name) of feature ``name``.
+
+    MEAN_STD: ``std`` (+ ``std_eps`` where the normaliser divides by std + eps) and ``mean``; the
+    range modes (:data:`RANGE_KEYS`) map [lo, hi] onto [−1, 1] with LeRobot's zero-range rule
+    (a zero range divides by ``eps``).
+
+    Args:
+        stats: the feature's stats, each of shape (n,).
+        mode: MEAN_STD, MIN_MAX, QUANTILES or QUANTILE10.
+        eps: the normaliser's zero-range value.
+        name: the feature, for error messages.
+        std_eps: added to ``std`` (LeRobot's state normaliser divides by std + eps).
+
+    Returns:
+        ``(scale, shift)``, float64 tensors of shape (n,).
+    """
+    key = _mode_name(mode)
+
+    def get(stat: str) -> torch.Tensor:
+        if stat not in stats:
+            raise ValueError(f"{name} stats: mode {key} needs {stat!r}, got {sorted(stats)}")
+        return torch.as_tensor(stats[stat], dtype=torch.float64).flatten()
+
+    if key == "MEAN_STD":
+        return get("std") + std_eps, get("mean")
+    if key not in RANGE_KEYS:
+        raise ValueError(f"mode={key!r}: expected IDENTITY, MEAN_STD or one of {sorted(RANGE_KEYS)}")
+    lo, hi = (get(k) for k in RANGE_KEYS[key])
+    denom = torch.where(hi == lo, torch.full_like(lo, eps), hi - lo)
+    return denom / 2, lo + denom / 2  # (z + 1) / 2 · denom + lo

@@ -1,11 +1,32 @@
 """Trainer callbacks: ``on_<event>(trainer, module, ...)``; they observe and adjust, never
-re-order the loop."""
+re-order the loop.
+
+Hook order of ``Trainer.fit`` (the module's own hook of the same name runs just before each
+callback hook)::
+
+    fit(module, train_data, val_data, resume):
+        join the process group; module.to(device); module.configure_optimizers(trainer.optim)
+        if resuming: restore module, optimizer, scheduler, RNG, then callback.load_state_dict(saved)
+        on_fit_start
+        while step < max_steps and not trainer.should_stop:
+            one optimizer step (accumulate micro-batches, clip, step); step += 1
+            on_train_batch_end(outputs, step)
+            every val_every steps:        validate -> on_validation_end(metrics, step)
+            every checkpoint_every steps: callback.state_dict() saved -> on_checkpoint(path, step)
+        final checkpoint (when the last step was not one) -> on_checkpoint(path, step)
+        on_fit_end
+
+Ranks: hooks run on rank 0 only unless the callback sets ``rank_zero_only = False`` (then on
+every rank, e.g. a callback that stops training must stop every rank together). State: what
+``state_dict`` returns (JSON-serialisable) is saved in each checkpoint's ``state.json`` under the
+callback's ``state_key`` and handed back to ``load_state_dict`` on resume, on every rank.
+"""
 
 from __future__ import annotations
 
 import sys
 import time
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 if TYPE_CHECKING:
     from barrierflow.training.module import PolicyModule
@@ -13,7 +34,28 @@ if TYPE_CHECKING:
 
 
 class Callback:
-    """Base class; override any hook. Set ``trainer.should_stop = True`` to stop early."""
+    """Base class; override any hook (order: see the module docstring). Set
+    ``trainer.should_stop = True`` to stop early.
+
+    Attributes:
+        rank_zero_only: True (default): hooks run on rank 0 only, the process that logs and
+            writes checkpoints. False: on every rank; the callback must then behave the same on
+            every rank (or take part in collectives on all of them).
+    """
+
+    rank_zero_only: ClassVar[bool] = True
+
+    @property
+    def state_key(self) -> str:
+        """The key of this callback's state in a checkpoint (default: its class name)."""
+        return type(self).__qualname__
+
+    def state_dict(self) -> dict[str, Any]:
+        """JSON-serialisable state to save with each checkpoint (default: none)."""
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`state_dict` returned, on resume before ``on_fit_start``."""
 
     def on_fit_start(self, trainer: Trainer, module: PolicyModule) -> None:
         """After setup and resume, before the first step."""

@@ -245,6 +245,7 @@ class Trainer:
                 "module": type(module).__qualname__,
                 "hparams": module.hparams(),
                 "history_tail": self.history[-1:],
+                "callbacks": self._callback_states(),
             }
             path = ckpt.save_checkpoint(
                 self.checkpoint_root,
@@ -281,9 +282,29 @@ class Trainer:
         prefix = f"rank{self.rank}."
         set_rng_state({k[len(prefix) :]: v for k, v in rng.items() if k.startswith(prefix)})
         self.step = int(state["step"])
+        saved = state.get("callbacks", {})
+        for key, cb in self._keyed_callbacks().items():
+            if key in saved and hasattr(cb, "load_state_dict"):
+                cb.load_state_dict(saved[key])
         return str(path)
 
-    def _emit(self, event: str, module: PolicyModule, *args: Any) -> None:
+    def _keyed_callbacks(self) -> dict[str, Any]:
+        """Callbacks by ``state_key``; a repeated key gets ``#2``, ``#3``... in list order."""
+        keyed: dict[str, Any] = {}
         for cb in self.callbacks:
-            if self.is_main or getattr(cb, "all_ranks", False):
+            base = getattr(cb, "state_key", type(cb).__qualname__)
+            key, n = base, 1
+            while key in keyed:
+                n += 1
+                key = f"{base}#{n}"
+            keyed[key] = cb
+        return keyed
+
+    def _callback_states(self) -> dict[str, dict[str, Any]]:
+        return {key: cb.state_dict() for key, cb in self._keyed_callbacks().items() if hasattr(cb, "state_dict")}
+
+    def _emit(self, event: str, module: PolicyModule, *args: Any) -> None:
+        """Call hook ``event`` of every callback whose rank contract includes this rank."""
+        for cb in self.callbacks:
+            if self.is_main or not getattr(cb, "rank_zero_only", True):
                 getattr(cb, event)(self, module, *args)

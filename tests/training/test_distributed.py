@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 from ddp_worker import train
 from safetensors.torch import load_file
-from tiny import Regressor
+from tiny import DictData, Regressor
 
+from barrierflow.training import Trainer, distributed
 from barrierflow.training import checkpoint as ckpt
-from barrierflow.training import distributed
 
 
 def test_two_process_ddp_matches_single_process(tmp_path):
@@ -29,3 +30,29 @@ def test_two_process_ddp_matches_single_process(tmp_path):
     rng = load_file(str(last / "rng.safetensors"))
     assert {"rank0.torch", "rank1.torch"} <= set(rng)
     assert not torch.equal(rng["rank0.torch"], rng["rank1.torch"])  # per-rank streams
+
+
+def test_all_mean_and_gather_on_gloo(tmp_path):
+    """Bug caught (issue 10): all_mean reduced a CPU tensor whatever the backend (NCCL rejects
+    it). On gloo with 2 processes the reduction must give the mean of both ranks' values."""
+    import json
+
+    from ddp_worker import reduce_metrics
+
+    distributed.spawn(reduce_metrics, 2, str(tmp_path))
+    record = json.loads((tmp_path / "reduced.json").read_text())
+    assert record["world"] == 2 and record["device"] == "cpu"
+    assert record["means"] == {"loss": 1.5, "grad_norm": 5.0}  # (1 + 2) / 2, (0 + 10) / 2
+    assert record["gathered"] == {"rank0.x": [0.0, 0.0], "rank1.x": [1.0, 1.0]}
+    assert distributed.all_mean({"loss": 3.0}) == {"loss": 3.0}  # no process group: identity
+
+
+def test_resume_with_another_world_size_is_refused(tmp_path):
+    """Bug caught (issue 14, untested): a checkpoint written by 2 processes holds each rank's RNG
+    and its share of the data order; resuming it in one process must be refused, naming --devices."""
+    distributed.spawn(train, 2, str(tmp_path / "ddp"), 2, 4)
+    trainer = Trainer(max_steps=4, out_dir=tmp_path / "ddp", batch_size=8)
+    with pytest.raises(ValueError, match=r"written by 2 processes; resume with --devices 2 \(got 1\)"):
+        trainer.fit(Regressor(noisy=False), DictData(), resume=True)
+    assert trainer.step == 0  # nothing trained
+    assert ckpt.latest_checkpoint(tmp_path / "ddp").name == "step_000002"

@@ -18,7 +18,7 @@ from typing import Any
 
 import torch
 
-from barrierflow.flow import ActionSpace
+from barrierflow.flow.action_space import ActionSpace, inverse_affine
 
 PREPROCESSOR_FILE = "policy_preprocessor.json"
 POSTPROCESSOR_FILE = "policy_postprocessor.json"
@@ -117,27 +117,3 @@ def action_space_of(policy: Any, postprocessor: Any) -> ActionSpace:
 
     return ActionSpace(*inverse_affine(stats, mode, step.eps, "action"), policy_dim)
 
-
-def inverse_affine(
-    stats: dict[str, Any], mode: Any, eps: float, name: str, std_eps: float = 0.0
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(scale, shift)`` with ``x = normalised · scale + shift``: the inverse of LeRobot's normalisation ``mode``
-    of feature ``name`` (MEAN_STD: std (+ ``std_eps`` where the normaliser divides by std + eps) and mean; the
-    quantile/min-max modes map [lo, hi] to [−1, 1] with LeRobot's zero-range rule)."""
-    from lerobot.configs import NormalizationMode
-
-    def get(key: str) -> torch.Tensor:
-        if key not in stats:
-            raise ValueError(f"{name} stats: mode {mode.value} needs {key!r}, got {sorted(stats)}")
-        return torch.as_tensor(stats[key], dtype=torch.float64).flatten()
-
-    if mode == NormalizationMode.MEAN_STD:
-        return get("std") + std_eps, get("mean")
-    lo_key, hi_key = {
-        NormalizationMode.MIN_MAX: ("min", "max"),
-        NormalizationMode.QUANTILES: ("q01", "q99"),
-        NormalizationMode.QUANTILE10: ("q10", "q90"),
-    }[mode]
-    lo, hi = get(lo_key), get(hi_key)
-    denom = torch.where(hi == lo, torch.full_like(lo, eps), hi - lo)
-    return denom / 2, lo + denom / 2  # (z + 1) / 2 · denom + lo
