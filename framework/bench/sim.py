@@ -23,25 +23,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _expert_run(env: Any, expert: Any, seeds: range) -> dict[str, Any]:
+    from barrierflow.sim.collect import run_episode
+
     succ, viol, steps = 0, 0, 0
     by_scenario: dict[str, list[int]] = {}
     t0 = time.perf_counter()
     for seed in seeds:
-        _, info = env.reset(seed=seed)
-        expert.reset()
-        h_min = info["h_min"]
-        while True:
-            _, _, term, trunc, info = env.step(expert.act())
-            steps += 1
-            h_min = min(h_min, info["h_min"])
-            if term or trunc:
-                break
-        succ += info["is_success"]
-        viol += h_min < 0
-        sc = by_scenario.setdefault(getattr(env.unwrapped, "scenario", None) or "all", [0, 0, 0])
+        _, summary = run_episode(env, expert, seed, keep_frames=False)  # the loop collection runs
+        steps += summary["frames"]
+        succ += summary["success"]
+        viol += summary["h_min"] < 0
+        sc = by_scenario.setdefault(summary["scenario"] or "all", [0, 0, 0])
         sc[0] += 1
-        sc[1] += info["is_success"]
-        sc[2] += h_min < 0
+        sc[1] += summary["success"]
+        sc[2] += summary["h_min"] < 0
     dt = time.perf_counter() - t0
     n = max(len(seeds), 1)
     return {

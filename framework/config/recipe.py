@@ -58,7 +58,19 @@ def recipe_path(name_or_path: str | Path) -> Path:
 
 
 def load_recipe(name_or_path: str | Path, overrides: list[str] | None = None) -> Recipe:
-    """Load and validate a recipe, applying ``key=value`` overrides first."""
+    """Load and validate a recipe, applying ``key=value`` overrides first.
+
+    Args:
+        name_or_path: a YAML file, or the name of a shipped recipe (``so101_pick_place``,
+            ``qarm_table_cleanup``, ``maze2d``; from a checkout or an installed wheel).
+        overrides: ``key.sub=value`` strings, values parsed as YAML (``--set`` on the command line).
+
+    Returns:
+        The typed :class:`Recipe`; its ``policy`` is the config class of ``policy.type``.
+
+    Raises:
+        ConfigError: naming the file or the first invalid key.
+    """
     path = recipe_path(name_or_path)
     try:
         data = yaml.safe_load(path.read_text()) or {}

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from typing import Any
 
+from lerobot.utils.constants import OBS_IMAGES
+
 from barrierflow.config import Recipe
 
-IMAGE_PREFIX = "observation.images."
+IMAGE_PREFIX = f"{OBS_IMAGES}."
 
 
 def check_policy_matches(policy: Any, recipe: Recipe, env: Any, trained: Recipe | None, source: str) -> None:

@@ -21,6 +21,7 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
+from lerobot.utils.constants import OBS_STATE
 
 from barrierflow.flow import ActionQueue, FlowPolicy, Sampler, SamplerCallback, StepContext
 
@@ -101,24 +102,32 @@ class TimedCallback(SamplerCallback):
 
 
 def policy_observation(obs: dict[str, Any], task: str) -> dict[str, Any]:
-    """Env observation → the LeRobot feature names the policies were trained on."""
-    out: dict[str, Any] = {
-        "observation.state": torch.as_tensor(obs["agent_pos"], dtype=torch.float32),
-        "task": task,
-    }
-    if "environment_state" in obs:
-        out["observation.environment_state"] = torch.as_tensor(obs["environment_state"], dtype=torch.float32)
-    for cam, img in obs.get("pixels", {}).items():
-        out[f"observation.images.{cam}"] = torch.as_tensor(np.ascontiguousarray(img))
-    return out
+    """Env observation → a batch of one in LeRobot's policy-input format, by LeRobot's own
+    ``preprocess_observation`` (the feature names the policies were trained on: state and object
+    poses (1, n) float32, each camera (1, 3, H, W) float32 in [0, 1]), plus the task string."""
+    from lerobot.envs.utils import preprocess_observation
+
+    pixels = {cam: np.ascontiguousarray(img) for cam, img in obs.get("pixels", {}).items()}
+    return {**preprocess_observation({**obs, "pixels": pixels}), "task": task}
 
 
 def plan_chunk(
     sampler: Sampler, policy: FlowPolicy, obs: dict[str, Any], task: str, noise: torch.Generator
 ) -> torch.Tensor:
-    """The next chunk (H, n) in physical units, sampled from the current observation."""
+    """The next chunk in physical units, sampled from the current observation.
+
+    Args:
+        sampler: the one Sampler over ``policy``, with the mode's safety callbacks.
+        policy: the FlowPolicy (its ``action_space`` maps the chunk to physical units).
+        obs: the env's observation (``agent_pos``, optional ``environment_state`` and ``pixels``).
+        task: the instruction string.
+        noise: the episode's generator (the same draws under every safety mode).
+
+    Returns:
+        The chunk (H, n) float64, n the robot's action dimension.
+    """
     observation = policy_observation(obs, task)
-    state = observation["observation.state"].double()[None]
+    state = observation[OBS_STATE].double()
     with torch.no_grad():
         chunk, _ = sampler.sample(batch_size=1, observation=observation, robot_state=state, generator=noise)
     return policy.action_space.to_physical(chunk.double())[0]
@@ -135,9 +144,22 @@ def run_episode(
     kinematics: Any = None,
     observer: Callable[[Any], None] | None = None,
 ) -> EpisodeResult:
-    """One closed-loop episode under ``safety`` (reported as ``mode``). ``kinematics`` (the
-    filter's) measures the tool-frame tracking error; ``observer(env)`` runs after reset and
-    after every step (e.g. to record video frames)."""
+    """One closed-loop episode under ``safety`` (reported as ``mode``).
+
+    Args:
+        env: a barrierflow scene (gymnasium env whose ``info`` carries ``h_min`` and ``is_success``).
+        policy: the FlowPolicy sampled through the one Sampler.
+        seed: seeds the scene and the sampler noise.
+        mode: the safety mode's name, recorded in the result.
+        safety: the mode's sampler callbacks and executed-action filter.
+        n_action_steps: actions executed per chunk before re-planning.
+        steps: Euler steps per chunk.
+        kinematics: the filter's kinematics, to measure the tool-frame tracking error (None: none).
+        observer: ``observer(env)`` after reset and after every step (e.g. video frames).
+
+    Returns:
+        The :class:`EpisodeResult` (h per control step, tracking errors, timings, action digest).
+    """
     timed = [TimedCallback(cb) for cb in safety.callbacks]
     sampler = Sampler(policy, steps, callbacks=timed)
     queue = ActionQueue(safety.action_filter) if safety.action_filter is not None else None

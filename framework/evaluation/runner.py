@@ -177,9 +177,21 @@ def evaluate(
     progress: bool = True,
     done: list[EpisodeResult] = (),
 ) -> list[EpisodeResult]:
-    """Every seed under every mode (the same seeds side by side) that is not already ``done``,
-    with a progress bar; returns ``done`` plus the new results, sorted by seed, then mode.
-    ``on_result`` sees each new result as soon as it finishes."""
+    """Every seed under every mode (the same seeds side by side) that is not already ``done``.
+
+    Args:
+        spec: what a worker needs to rebuild the evaluation.
+        modes: safety modes (see :data:`barrierflow.evaluation.worlds.MODES`).
+        seeds: episode seeds, each run under every mode.
+        workers: episodes in parallel processes (1: this process, reusing ``runner``).
+        runner: an already built runner for ``workers=1``, or None.
+        on_result: sees each new result as soon as it finishes (e.g. to stream it to disk).
+        progress: show a tqdm bar on stderr.
+        done: results already finished (a resumed evaluation); they are not rerun.
+
+    Returns:
+        ``done`` plus the new results, sorted by seed, then mode.
+    """
     from tqdm import tqdm
 
     order = {(mode, seed): i for i, (seed, mode) in enumerate((s, m) for s in seeds for m in modes)}

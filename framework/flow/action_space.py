@@ -90,7 +90,7 @@ class ActionSpace:
             )
 
     def to_physical(self, z: torch.Tensor) -> torch.Tensor:
-        """Policy-space chunk → physical units (padding dropped)."""
+        """Policy-space chunk ``z`` (…, policy_dim) → physical units (…, dim), padding dropped."""
         self._check(z, "z")
         if self.is_identity:
             return z
@@ -107,7 +107,7 @@ class ActionSpace:
         return dq if self.is_identity else _pad(dq / self._cast(dq)[0], self.policy_dim)
 
     def from_physical(self, q: torch.Tensor) -> torch.Tensor:
-        """Physical chunk → policy space (padding filled with zeros)."""
+        """Physical chunk ``q`` (…, dim) → policy space (…, policy_dim), padding filled with zeros."""
         scale, shift = self._cast(q)
         return _pad((q - shift) / scale, self.policy_dim)
 

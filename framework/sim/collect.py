@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
 from barrierflow.config.recipe import Recipe
 from barrierflow.sim import commit
@@ -92,18 +93,18 @@ def dataset_features(env: Any, environment_state: bool, use_videos: bool) -> dic
     names = base.robot.names
     dof = base.robot.dof
     feats: dict[str, dict] = {
-        "observation.state": {"dtype": "float32", "shape": (dof,), "names": names},
-        "action": {"dtype": "float32", "shape": (dof,), "names": names},
+        OBS_STATE: {"dtype": "float32", "shape": (dof,), "names": names},
+        ACTION: {"dtype": "float32", "shape": (dof,), "names": names},
     }
     if environment_state:
-        feats["observation.environment_state"] = {
+        feats[OBS_ENV_STATE] = {
             "dtype": "float32",
             "shape": (len(base.env_state_names),),
             "names": list(base.env_state_names),
         }
     h, w = base.image_size
     for cam in base.cameras:
-        feats[f"observation.images.{cam}"] = {
+        feats[f"{OBS_IMAGES}.{cam}"] = {
             "dtype": "video" if use_videos else "image",
             "shape": (h, w, 3),
             "names": ["height", "width", "channels"],
@@ -139,9 +140,16 @@ def prepare_out(out: Path, overwrite: bool, resume: bool) -> bool:
     return False
 
 
-def run_episode(env: Any, expert: Any, seed: int) -> tuple[list[dict[str, Any]], dict[str, Any]]:
-    """One expert rollout: frames (obs before the action, the action) and a summary."""
-    frames, summary = run_episode_interruptible(env, expert, seed, threading.Event())
+def run_episode(
+    env: Any, expert: Any, seed: int, keep_frames: bool = True
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """One expert rollout (the one expert-episode loop: collection and ``bench sim``).
+
+    Returns:
+        The frames (obs before the action, the action; empty unless ``keep_frames``) and a
+        summary: seed, success, frames, h_min (the episode's minimum barrier value), task, scenario.
+    """
+    frames, summary = run_episode_interruptible(env, expert, seed, threading.Event(), keep_frames)
     assert frames is not None
     return frames, summary
 
@@ -264,14 +272,14 @@ def _frame(step: dict[str, Any], task: str, environment_state: bool) -> dict[str
     """One LeRobot frame from a rollout step."""
     obs = step["obs"]
     frame: dict[str, Any] = {
-        "observation.state": np.asarray(obs["agent_pos"], dtype=np.float32),
-        "action": np.asarray(step["action"], dtype=np.float32),
+        OBS_STATE: np.asarray(obs["agent_pos"], dtype=np.float32),
+        ACTION: np.asarray(step["action"], dtype=np.float32),
         "task": task,
     }
     if environment_state:
-        frame["observation.environment_state"] = obs["environment_state"]
+        frame[OBS_ENV_STATE] = obs["environment_state"]
     for cam, img in obs.get("pixels", {}).items():
-        frame[f"observation.images.{cam}"] = img
+        frame[f"{OBS_IMAGES}.{cam}"] = img
     return frame
 
 
@@ -315,26 +323,28 @@ def check_resumable(
 
 
 def run_episode_interruptible(
-    env: Any, expert: Any, seed: int, stop: threading.Event
+    env: Any, expert: Any, seed: int, stop: threading.Event, keep_frames: bool = True
 ) -> tuple[list[dict[str, Any]] | None, dict[str, Any]]:
     """:func:`run_episode` that gives up (returns ``None`` frames) once ``stop`` is set."""
     obs, info = env.reset(seed=seed)
     expert.reset()
     frames = []
-    h_min = info["h_min"]
+    h_min, steps = info["h_min"], 0
     while True:
         if stop.is_set():
             return None, {}
         action = expert.act()
-        frames.append({"obs": obs, "action": action})
+        if keep_frames:
+            frames.append({"obs": obs, "action": action})
         obs, _, terminated, truncated, info = env.step(action)
+        steps += 1
         h_min = min(h_min, info["h_min"])
         if terminated or truncated:
             break
     return frames, {
         "seed": seed,
         "success": bool(info["is_success"]),
-        "frames": len(frames),
+        "frames": steps,
         "h_min": h_min,
         "task": env.unwrapped.task,
         "scenario": getattr(env.unwrapped, "scenario", None),

@@ -15,6 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from lerobot.utils.constants import OBS_STATE
 
 from barrierflow.config.recipe import Recipe
 from barrierflow.sim.collect import CollectResult, prepare_out
@@ -22,7 +23,7 @@ from barrierflow.sim.maze import MazeWorld, WaypointController, expert_episode
 
 TASK = "maze2d-large: drive the point mass to the goal"
 FEATURES = {
-    "observation.state": {"dtype": "float32", "shape": (4,), "names": ["q0", "q1", "q0_vel", "q1_vel"]},
+    OBS_STATE: {"dtype": "float32", "shape": (4,), "names": ["q0", "q1", "q0_vel", "q1_vel"]},
     "action": {"dtype": "float32", "shape": (2,), "names": ["force_q0", "force_q1"]},
 }
 MIN_CELLS = 3  # start and goal at least this many cells apart along the maze
@@ -78,7 +79,7 @@ def collect_maze(
             result.successes += 1
             for state, action in zip(states, actions, strict=True):
                 ds.add_frame(
-                    {"observation.state": state.astype(np.float32), "action": action.astype(np.float32), "task": TASK}
+                    {OBS_STATE: state.astype(np.float32), "action": action.astype(np.float32), "task": TASK}
                 )
             ds.save_episode()
             result.episodes += 1

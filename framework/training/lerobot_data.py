@@ -7,6 +7,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+from lerobot.utils.constants import OBS_IMAGES
+
 #: collection progress and the last episode commit, next to LeRobot's metadata
 PROGRESS_FILE = "meta/barrierflow_collect.json"
 #: the files that hold episodes (their sizes are recorded at every commit)
@@ -128,7 +130,7 @@ class CachedDataset:
             for i in range(len(dataset)):
                 item = dict(dataset[i])
                 for k, v in item.items():
-                    if k.startswith("observation.images.") and isinstance(v, torch.Tensor):
+                    if k.startswith(f"{OBS_IMAGES}.") and isinstance(v, torch.Tensor):
                         item[k] = (v * 255).round().to(torch.uint8)
                 items.append(item)
         self.items = items
@@ -145,7 +147,7 @@ class CachedDataset:
             if (
                 isinstance(v, torch.Tensor)
                 and v.dtype == torch.uint8
-                and k.startswith("observation.images.")
+                and k.startswith(f"{OBS_IMAGES}.")
             ):
                 item[k] = v.float() / 255
         return item
@@ -176,7 +178,7 @@ def lerobot_items(dataset: Any) -> list[dict[str, Any]] | None:
     }
     stacked = {}
     for k, col in columns.items():
-        if k.startswith("observation.images."):
+        if k.startswith(f"{OBS_IMAGES}."):
             stacked[k] = torch.stack([(v * 255).round().to(torch.uint8) for v in col])
         elif isinstance(col[0], torch.Tensor):
             stacked[k] = torch.stack(col)

@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from lerobot.utils.constants import OBS_ENV_STATE, OBS_STATE
 
 FPS = 10
 IMG = 12
@@ -14,8 +15,8 @@ IMG = 12
 def features(with_images: bool = True) -> dict:
     """LeRobot feature spec of the scripted reach dataset."""
     f = {
-        "observation.state": {"dtype": "float32", "shape": (2,), "names": ["x", "y"]},
-        "observation.environment_state": {"dtype": "float32", "shape": (2,), "names": ["tx", "ty"]},
+        OBS_STATE: {"dtype": "float32", "shape": (2,), "names": ["x", "y"]},
+        OBS_ENV_STATE: {"dtype": "float32", "shape": (2,), "names": ["tx", "ty"]},
         "action": {"dtype": "float32", "shape": (2,), "names": ["x", "y"]},
     }
     if with_images:
@@ -50,8 +51,8 @@ def make_reach_dataset(
         for _ in range(length):
             nxt = expert_step(pos, target).astype(np.float32)
             frame = {
-                "observation.state": pos.copy(),
-                "observation.environment_state": target.copy(),
+                OBS_STATE: pos.copy(),
+                OBS_ENV_STATE: target.copy(),
                 "action": nxt,
                 "task": "reach the target",
             }

@@ -106,7 +106,19 @@ class Trainer:
         val_data: Dataset | None = None,
         resume: bool | str | Path = False,
     ) -> dict[str, Any]:
-        """Train until ``max_steps`` (or ``should_stop``); returns a summary dict."""
+        """Train until ``max_steps`` (or ``should_stop``); hook order: :mod:`barrierflow.training.callbacks`.
+
+        Args:
+            module: what a step computes; moved to the Trainer's device.
+            train_data: a map-style dataset of dict items (collated into batches of ``batch_size``).
+            val_data: validation items, averaged every ``val_every`` steps; None: no validation.
+            resume: True: continue from the newest checkpoint under ``out_dir`` (none: start
+                fresh); a path: from that run or checkpoint directory (none there: error).
+                Module, optimizer, scheduler, every rank's RNG and the callbacks' state are restored.
+
+        Returns:
+            ``{"steps", "seconds", "steps_per_s", "final_loss", "resumed_from"}``.
+        """
         self.rank, self.world = distributed.init()
         module.trainer = self
         module.to(self.device)
@@ -206,7 +218,16 @@ class Trainer:
 
     @torch.no_grad()
     def validate(self, module: PolicyModule, data: Dataset) -> dict[str, float]:
-        """Average ``validation_step`` over up to ``val_batches`` fixed batches."""
+        """Average ``validation_step`` over up to ``val_batches`` fixed batches (the training RNG
+        stream is left as it was).
+
+        Args:
+            module: the module to validate (back in train mode afterwards).
+            data: validation items, in order (no shuffling).
+
+        Returns:
+            ``{"val_<metric>": mean over batches and ranks}``, also appended to ``val_history``.
+        """
         module.eval()
         state = torch.get_rng_state()  # validation must not shift the training RNG stream
         torch.manual_seed(self.seed + 12345)

@@ -297,8 +297,11 @@ def test_eval_observation_matches_the_dataset_features():
         if key == "task":
             assert value == info["task"]
             continue
-        assert tuple(value.shape) == tuple(features[key]["shape"]), key
-        assert value.dtype == (torch.uint8 if features[key]["dtype"] == "image" else torch.float32), key
+        shape = features[key]["shape"]  # a batch of one in LeRobot's policy-input layout: images CHW in [0, 1]
+        want = (1, shape[2], shape[0], shape[1]) if features[key]["dtype"] == "image" else (1, *shape)
+        assert tuple(value.shape) == want and value.dtype == torch.float32, key
+    image = obs["pixels"]["front"]
+    assert torch.equal(ours["observation.images.front"][0], torch.as_tensor(image).permute(2, 0, 1).float() / 255)
 
 
 def test_eval_rejects_a_non_run_directory(tmp_path, capsys):

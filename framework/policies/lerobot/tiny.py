@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from lerobot.utils.constants import OBS_STATE
 from torch import nn
 
 from barrierflow.policies.lerobot.tokenizer import make_byte_tokenizer
@@ -188,7 +189,7 @@ def make_tiny_policy(
         raise ValueError(f"kind={kind!r}: expected one of {KINDS}")
     spec = spec or TinySpec()
     res = (spec.image_size, spec.image_size)
-    inputs = {"observation.state": PolicyFeature(FeatureType.STATE, (state_dim,))}
+    inputs = {OBS_STATE: PolicyFeature(FeatureType.STATE, (state_dim,))}
     inputs.update({k: PolicyFeature(FeatureType.VISUAL, (3, *res)) for k in image_keys})
     common = dict(
         chunk_size=chunk_size,

@@ -8,13 +8,14 @@ import math
 from typing import Any
 
 import torch
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from torch import nn
 from torch.nn import functional as F  # noqa: N812
 
 from barrierflow.flow import ActionSpace
 from barrierflow.policies.native.tokenize import hash_tokens
 
-STATE, ENV, ACTION = "observation.state", "observation.environment_state", "action"
+STATE, ENV = OBS_STATE, OBS_ENV_STATE
 
 
 class SpatialSoftmaxCNN(nn.Module):

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from lerobot.utils.constants import OBS_STATE
 from torch.utils.data import Dataset
 
 MIN_FRAMES = 40  # shortest sub-path (0.4 s of driving)
@@ -20,7 +21,7 @@ def load_episode_positions(root: str | Path, repo_id: str = "barrierflow/maze2d"
     if not (root / "meta" / "info.json").is_file():
         raise ValueError(f"dataset {str(root)!r}: no LeRobotDataset here (make one with `barrierflow collect maze2d`)")
     hf = LeRobotDataset(repo_id, root=root).hf_dataset.with_format("numpy")
-    states = np.asarray(hf["observation.state"], dtype=np.float64)
+    states = np.asarray(hf[OBS_STATE], dtype=np.float64)
     episodes = np.asarray(hf["episode_index"])
     return [states[episodes == e, :2] for e in np.unique(episodes)]
 
