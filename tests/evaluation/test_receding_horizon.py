@@ -48,7 +48,7 @@ def test_executes_the_first_n_action_steps_of_each_chunk():
     original = policy.condition
 
     def recording_condition(observation):
-        planned.append(float(observation["observation.state"][-1]))
+        planned.append(float(observation["observation.state"][0, -1]))  # a batch of one
         return original(observation)
 
     policy.condition = recording_condition
