@@ -1,1 +1,0 @@
-"""The scenes as gymnasium environments (one module a scene, one shared base)."""
