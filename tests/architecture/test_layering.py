@@ -4,6 +4,7 @@ never imports the policies, and a built wheel carries the recipes."""
 from __future__ import annotations
 
 import ast
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -68,9 +69,14 @@ def test_training_never_imports_policies():
 def test_wheel_ships_the_recipes(tmp_path):
     """Bug caught: recipes lived only in the checkout, so ``load_recipe("so101_pick_place")`` failed
     from an installed wheel. Build the wheel, then load every recipe from it, far from the checkout."""
-    wheel_dir = tmp_path / "wheel"
+    source, wheel_dir = tmp_path / "source", tmp_path / "wheel"  # a copy: the build leaves nothing in the checkout
+    skip = shutil.ignore_patterns("__pycache__", "*.egg-info")
+    for name in ("framework", "plugins", "recipes"):
+        shutil.copytree(ROOT / name, source / name, ignore=skip)
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy(ROOT / name, source / name)
     subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", str(ROOT),
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", str(source),
          "-w", str(wheel_dir)],
         check=True, capture_output=True, timeout=300,
     )
