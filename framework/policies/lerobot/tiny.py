@@ -20,10 +20,11 @@ import torch
 from lerobot.utils.constants import OBS_STATE
 from torch import nn
 
+from barrierflow.policies.lerobot.adapter import ADAPTERS
 from barrierflow.policies.lerobot.tokenizer import make_byte_tokenizer
 
 TINY_FILE = "barrierflow_tiny.json"
-KINDS = ("pi0", "pi05", "smolvla")
+KINDS = tuple(ADAPTERS)  # the LeRobot types barrierflow adapts: one table, in adapter.py
 
 
 @dataclass(frozen=True)
