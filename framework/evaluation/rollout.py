@@ -24,6 +24,7 @@ import torch
 from lerobot.utils.constants import OBS_STATE
 
 from barrierflow.flow import ActionQueue, FlowPolicy, Sampler, SamplerCallback, StepContext
+from barrierflow.sim.episode import EpisodeSafety
 
 SafetyMode = Literal["none", "cbf_fm", "e2e_cbf", "cbf_fm+e2e"]
 #: fields of an :class:`EpisodeResult` that are wall-clock measurements (differ run to run)
@@ -163,12 +164,13 @@ def run_episode(
     timed = [TimedCallback(cb) for cb in safety.callbacks]
     sampler = Sampler(policy, steps, callbacks=timed)
     queue = ActionQueue(safety.action_filter) if safety.action_filter is not None else None
-    obs, info = env.reset(seed=seed)
+    tracked = EpisodeSafety(env)  # the episode's min h and success, as collection defines them
+    obs, info = tracked.reset(seed=seed)
     if observer is not None:
         observer(env)
     noise = torch.Generator().manual_seed(seed)  # the same noise draws under every safety mode
     task = info["task"]
-    h, success = [float(info["h_min"])], False
+    h = [float(info["h_min"])]
     chunk_ms: list[float] = []
     filter_ms: list[float] = []
     commanded: list[np.ndarray] = []
@@ -197,21 +199,21 @@ def run_episode(
         else:
             action = pending.pop(0)
         action = np.asarray(action.detach().cpu(), dtype=np.float64)
-        obs, _, terminated, truncated, info = env.step(action)
+        obs, _, terminated, truncated, info = tracked.step(action)
         if observer is not None:
             observer(env)
         commanded.append(np.clip(action, low, high))
         measured.append(np.asarray(obs["agent_pos"], dtype=np.float64))
         h.append(float(info["h_min"]))
-        success = success or bool(info["is_success"])
         done = terminated or truncated
+    outcome = info["episode_safety"]
     tool_err, joint_err = tracking_errors(np.stack(commanded), np.stack(measured), kinematics)
     return EpisodeResult(
         seed=seed,
         mode=mode,
         scenario=str(info.get("scenario", "")),
-        success=success,
-        min_h=min(h),
+        success=outcome["success"],
+        min_h=outcome["min_h"],
         steps=len(commanded),
         chunks=len(chunk_ms),
         h=h,

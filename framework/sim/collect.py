@@ -30,6 +30,7 @@ from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
 from barrierflow.config.recipe import Recipe
 from barrierflow.sim import commit
+from barrierflow.sim.episode import EpisodeSafety
 from barrierflow.sim.gl import check_renderer, default_backend
 from barrierflow.training.checkpoint import check_writable
 from barrierflow.training.lerobot_data import check_dataset
@@ -326,26 +327,25 @@ def run_episode_interruptible(
     env: Any, expert: Any, seed: int, stop: threading.Event, keep_frames: bool = True
 ) -> tuple[list[dict[str, Any]] | None, dict[str, Any]]:
     """:func:`run_episode` that gives up (returns ``None`` frames) once ``stop`` is set."""
-    obs, info = env.reset(seed=seed)
+    tracked = EpisodeSafety(env)
+    obs, info = tracked.reset(seed=seed)
     expert.reset()
     frames = []
-    h_min, steps = info["h_min"], 0
     while True:
         if stop.is_set():
             return None, {}
         action = expert.act()
         if keep_frames:
             frames.append({"obs": obs, "action": action})
-        obs, _, terminated, truncated, info = env.step(action)
-        steps += 1
-        h_min = min(h_min, info["h_min"])
+        obs, _, terminated, truncated, info = tracked.step(action)
         if terminated or truncated:
             break
+    outcome = info["episode_safety"]
     return frames, {
         "seed": seed,
-        "success": bool(info["is_success"]),
-        "frames": steps,
-        "h_min": h_min,
+        "success": outcome["success"],
+        "frames": outcome["steps"],
+        "h_min": outcome["min_h"],
         "task": env.unwrapped.task,
         "scenario": getattr(env.unwrapped, "scenario", None),
     }
