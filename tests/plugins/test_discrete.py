@@ -1,16 +1,43 @@
-"""Step-size-aware CBF-FM on concentrated flows (few Euler steps, large final jumps)."""
+"""Step-size-aware CBF-FM on concentrated flows (few Euler steps, large final jumps).
+
+Barrier values, their gradients and the per-step conditions are recomputed here from the
+iterates themselves (``ITERATES`` records z_k at every step), not read from CBFFM's trace.
+"""
 
 import pytest
 import torch
 
-from barrierflow.flow import Sampler
+from barrierflow.flow import Sampler, SamplerCallback
 from barrierflow.kinematics import PointKinematics
 from barrierflow.plugins import CBFFM, SphereBarrier, WallBarrier
 
 H = 16
 LINE = torch.stack([torch.linspace(-2, 2, H), torch.linspace(1.0, 3.0, H)], -1).double()
 KIN = PointKinematics(2)
+KAPPA, TAU_S = 200.0, 0.5
 BARRIERS = {"sphere": SphereBarrier([0.0, 2.0], 0.5), "wall": WallBarrier([0.0, -1.0], -2.5)}
+
+
+def waypoint_h(z: torch.Tensor, name: str) -> torch.Tensor:
+    """The barriers written out by hand: ‖p − (0, 2)‖² − 0.5², and 2.5 − y."""
+    if name == "sphere":
+        return ((z - torch.tensor([0.0, 2.0], dtype=z.dtype)) ** 2).sum(-1) - 0.25
+    return 2.5 - z[..., 1]
+
+
+def chunk_h(z: torch.Tensor, name: str) -> torch.Tensor:
+    """eq_log_exp by hand: −(1/κ) ln Σ_i exp(−κ h_i)."""
+    return -torch.logsumexp(-KAPPA * waypoint_h(z, name), 1) / KAPPA
+
+
+class Iterates(SamplerCallback):
+    """Records every Euler iterate z_k (before the step); with the final chunk, z_0 … z_K."""
+
+    def __init__(self) -> None:
+        self.z: list[torch.Tensor] = []
+
+    def on_velocity(self, ctx):
+        self.z.append(ctx.z.clone())
 
 
 def concentrated(z, tau, condition):
@@ -19,47 +46,106 @@ def concentrated(z, tau, condition):
 
 
 def run(condition, steps, barrier, recovery="finite_time"):
+    """(filtered chunk, unfiltered chunk, trace, iterates z_0 … z_K, alpha)."""
     z0 = torch.randn(32, H, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(steps))
-    cb = CBFFM(barrier, KIN, alpha=min(5.0, 0.9 * steps), kappa=200.0, tau_s=0.5,
-               condition=condition, recovery=recovery)
-    z, trace = Sampler(concentrated, steps, callbacks=[cb]).sample(z0=z0.clone())
+    alpha = min(5.0, 0.9 * steps)
+    cb = CBFFM(barrier, KIN, alpha=alpha, kappa=KAPPA, tau_s=TAU_S, condition=condition, recovery=recovery)
+    rec = Iterates()
+    z, trace = Sampler(concentrated, steps, callbacks=[rec, cb]).sample(z0=z0.clone())
     unfiltered, _ = Sampler(concentrated, steps).sample(z0=z0.clone())
-    return z, unfiltered, trace
+    return z, unfiltered, trace, [*rec.z, z], alpha
 
 
 @pytest.mark.parametrize("name", sorted(BARRIERS))
 @pytest.mark.parametrize("steps", [5, 10, 20, 50])
 def test_discrete_condition_keeps_every_chunk_safe(name, steps):
+    """Every chunk ends safe (recomputed h) and stays close to the unfiltered one: each chunk's mean
+    waypoint displacement ≤ 0.2 (today ≤ 0.15; fails for a filter that over-corrects, e.g. twice the
+    minimal correction, or pushes whole chunks away instead of the offending waypoints)."""
     barrier = BARRIERS[name]
-    z, unfiltered, trace = run("discrete", steps, barrier)
-    assert (barrier.value(unfiltered, KIN).amin(1) < 0).all()  # the risk is real
-    exact_min = barrier.value(z, KIN).amin(1)
+    z, unfiltered, trace, _, _ = run("discrete", steps, barrier)
+    assert (waypoint_h(unfiltered, name).amin(1) < 0).all()  # the risk is real
+    exact_min = waypoint_h(z, name).amin(1)
     assert (exact_min >= 0).all()
-    assert torch.equal(exact_min, trace.summary["min_h_end"])
-    # stays close to the unfiltered chunk: far less than the size of the target
-    assert (z - unfiltered).norm(dim=-1).mean() < 0.5
+    torch.testing.assert_close(exact_min, trace.summary["min_h_end"], rtol=0, atol=1e-12)
+    displacement = (z - unfiltered).norm(dim=-1).mean(1)
+    assert displacement.max() <= 0.2
 
 
 @pytest.mark.parametrize("name", sorted(BARRIERS))
 def test_continuous_condition_is_not_enough_at_pi0_step_count(name):
-    barrier = BARRIERS[name]
-    z, _, _ = run("continuous", 10, barrier)
-    assert (barrier.value(z, KIN).amin(1) < 0).any()
+    """At 10 steps the continuous condition (``eq_fm_cbf``) is met at every active step — the corrected
+    velocity is exactly the closed-form projection (``eq_qp_sol``) of the flow's onto
+    ∂h/∂z·v ≥ rate — and it moves the chunks and raises h, yet some chunks end unsafe.
+    Fails if the continuous condition does nothing, over- or under-corrects, or uses the wrong rate."""
+    z, unfiltered, _, zs, alpha = run("continuous", 10, BARRIERS[name])
+    dtau = 0.1
+    for k in range(int(TAU_S / dtau), 10):
+        zk = zs[k].clone().requires_grad_(True)
+        h = chunk_h(zk, name)
+        (grad,) = torch.autograd.grad(h.sum(), zk)
+        h = h.detach()
+        # the paper's rate −αh; recovery="finite_time" (margin 0) raises it to −h/(1 − τ) where h < 0
+        rate = torch.where(h < 0, torch.maximum(-alpha * h, -h / max(1 - k * dtau, dtau)), -alpha * h)
+        v_flow = concentrated(zs[k], torch.full((32,), k * dtau, dtype=torch.float64), None)
+        gap = torch.relu(rate - (grad * v_flow).flatten(1).sum(1))
+        projected = v_flow + (gap / grad.flatten(1).pow(2).sum(1)).view(-1, 1, 1) * grad
+        v_taken = (zs[k + 1] - zs[k]) / dtau
+        torch.testing.assert_close(v_taken, projected, rtol=1e-9, atol=1e-9)
+        assert ((grad * v_taken).flatten(1).sum(1) >= rate - 1e-9).all()
+    assert (z - unfiltered).norm(dim=-1).mean() > 0.01  # it did correct the chunks
+    assert chunk_h(z, name).mean() > chunk_h(unfiltered, name).mean() + 1e-3  # and raised h
+    assert (waypoint_h(z, name).amin(1) < 0).any()  # but not enough: the O(Δτ²) Euler error
 
 
 def test_discrete_bound_holds_for_chunks_safe_at_tau_s():
-    """h(z₁) ≥ (h₀ − Mτ_s)(1 − αΔτ)^K whenever every step met its target."""
-    _z, _, trace = run("discrete", 10, BARRIERS["sphere"], recovery="none")
+    """Recomputed from the iterates: h(z_{k+1}) ≥ (1 − αΔτ) h(z_k) at every active step up to the
+    reported linearisation residual (≤ 1e-4), so a chunk safe at τ_s ends ≥ h(z_{τ_s})(1 − αΔτ)^K ≥ 0;
+    the trace's h_tau_s, h_end, cbf_residual and Theorem-3-style bound agree with the recomputation.
+    Fails for a wrong decay factor in the step target (e.g. 1 − α instead of 1 − αΔτ) or a misreported trace."""
+    _z, _, trace, zs, alpha = run("discrete", 10, BARRIERS["sphere"], recovery="none")
+    dtau, k_s = 0.1, 5
+    hs = torch.stack([chunk_h(z, "sphere") for z in zs])  # (K + 1, B)
+    targets = (1 - alpha * dtau) * hs[k_s:-1]
+    residual = torch.relu(targets - hs[k_s + 1:])
+    assert residual.max() <= 1e-4
+    assert (residual.amax(0) <= 1e-8).float().mean() > 0.5  # most chunks meet every step exactly
+    torch.testing.assert_close(trace.stack("cbf_residual", fill=0)[k_s:], residual, rtol=0, atol=1e-10)
     s = trace.summary
-    met = trace.stack("cbf_residual", fill=0).amax(0) <= 1e-8
-    assert met.float().mean() > 0.1
-    assert (s["h_end"][met] >= s["discrete_bound"][met] - 1e-8).all()
+    torch.testing.assert_close(s["h_tau_s"], hs[k_s], rtol=0, atol=1e-12)
+    torch.testing.assert_close(s["h_end"], hs[-1], rtol=0, atol=1e-12)
+    safe = hs[k_s] >= 0
+    assert safe.sum() >= 5
+    bound = hs[k_s] * (1 - alpha * dtau) ** (10 - k_s)
+    assert (hs[-1][safe] >= bound[safe] - 1e-4).all() and (hs[-1][safe] >= 0).all()
+    assert (s["discrete_bound"] <= bound + 1e-12).all()  # h₀ − Mτ_s ≤ h(z_{τ_s}) by the definition of M
 
 
-def test_without_recovery_unsafe_noise_only_approaches_the_safe_set():
-    _z, _, trace = run("discrete", 10, BARRIERS["sphere"], recovery="none")
-    s = trace.summary
-    started_unsafe = s["h_tau_s"] < 0
-    assert started_unsafe.any()
-    # h_{k+1} ≥ (1 − αΔτ) h_k lets a negative h rise towards 0 but not past it
-    assert (s["h_end"][started_unsafe] >= s["h_tau_s"][started_unsafe] - 1e-6).all()
+@pytest.mark.parametrize("recovery", ["none", "finite_time"])
+def test_without_recovery_unsafe_noise_only_approaches_the_safe_set(recovery):
+    """A wall on one waypoint makes h affine in z, so each discrete step is exact:
+    h_{k+1} = max(h(z_k + vΔτ), (1 − αΔτ) h_k). Without recovery a chunk unsafe at τ_s whose flow keeps
+    heading into the wall rises towards 0 by that recursion (up to the cuts' 1e-7 lift) but never past it; with
+    ``recovery="finite_time"`` the same chunks end at the margin. Fails if recovery runs anyway, or never."""
+    target, alpha, steps = torch.tensor([[0.0, 1.0]], dtype=torch.float64), 5.0, 10  # h(target) = −0.5
+
+    def flow(z, tau, condition):
+        return (target - z) / (1 - tau.view(-1, 1, 1))
+
+    wall = WallBarrier([0.0, -1.0], -0.5)  # h = 0.5 − y
+    z0 = torch.randn(64, 1, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
+    cb = CBFFM(wall, KIN, alpha=alpha, tau_s=TAU_S, condition="discrete", recovery=recovery)
+    rec = Iterates()
+    z, _ = Sampler(flow, steps, callbacks=[rec, cb]).sample(z0=z0)
+    h_tau_s, h_end = 0.5 - rec.z[5][:, 0, 1], 0.5 - z[:, 0, 1]
+    started_unsafe = h_tau_s < 0
+    assert started_unsafe.sum() >= 10
+    if recovery == "finite_time":
+        assert (h_end >= -1e-9).all()
+        return
+    expected, dtau = h_tau_s.clone(), 1 / steps
+    for k in range(5, steps):
+        euler = expected + (-0.5 - expected) * dtau / (1 - k * dtau)
+        expected = torch.maximum(euler, (1 - alpha * dtau) * expected)
+    torch.testing.assert_close(h_end, expected, rtol=0, atol=1e-6)  # the cuts aim 1e-7·(1 + |target|) above
+    assert (h_end[started_unsafe] < 0).all() and (h_end[started_unsafe] > h_tau_s[started_unsafe]).all()

@@ -45,9 +45,11 @@ def reference(y0, rows_a, rows_b, dtau, dt, lam, vmin=None, vmax=None, start=Non
 @pytest.mark.parametrize("anchored", [False, True])
 @pytest.mark.parametrize("rows", [1, 3])
 def test_agrees_with_reference_solver(anchored, rows, correction):
+    """Optimal cases equal proxsuite's solution; at least 5 of the 6 must be compared (fails if the
+    solver flags feasible problems RELAXED and the comparison is silently skipped)."""
     rng = np.random.default_rng(1 + rows + 10 * anchored)
     H, n, dtau, dt = 50, 6, 0.1, 1 / 30
-    worst = 0.0
+    worst, compared = 0.0, 0
     for _ in range(6):
         y0 = np.cumsum(rng.normal(size=(H, n)) * 0.02, 0)
         start = y0[0] - rng.normal(size=n) * 0.01 if anchored else None
@@ -63,6 +65,8 @@ def test_agrees_with_reference_solver(anchored, rows, correction):
             continue
         ref = reference(y0, list(a), list(b), dtau, dt, lam, vmin, vmax, start, correction)
         worst = max(worst, float(np.abs(res.y[0].numpy() - ref).max()))
+        compared += 1
+    assert compared >= 5
     assert worst < 1e-6
 
 
