@@ -40,14 +40,16 @@ def test_physical_joint_limit_holds_in_lerobot_units(kind, adapters, observation
     z, _ = adapter.sampler([JointLimit(limit)]).sample(observation=observation, z0=noise.clone())
     lerobot_units = adapter.postprocessor(z[..., :ACTION_DIM].clone())  # LeRobot's unnormaliser
     assert lerobot_units[..., JOINT].max() <= limit + 1e-3
+    assert (lerobot_units[..., JOINT] - free[..., JOINT]).abs().max() > 1.0
     # the filter really moved the constrained joint
     assert (lerobot_units[..., JOINT] - free[..., JOINT]).abs().max() > 1.0
 
 
 def test_cbffm_wall_in_physical_units(adapters, observation):
-    plugins = pytest.importorskip("barrierflow.plugins")
-    if not hasattr(plugins, "CBFFM") or not hasattr(plugins, "WallBarrier"):
-        pytest.skip("barrierflow.plugins does not export CBFFM/WallBarrier yet")
+    """CBF-FM's wall, given in LeRobot's physical units, holds after LeRobot's own unnormaliser and moved
+    the joint (fails if the barrier is evaluated on normalised or padded actions; no skip: a missing
+    export fails the import)."""
+    from barrierflow import plugins
     from barrierflow.kinematics import PointKinematics
 
     adapter = adapters["pi0"]
@@ -67,3 +69,4 @@ def test_cbffm_wall_in_physical_units(adapters, observation):
     z, _ = adapter.sampler([cbf]).sample(observation=observation, z0=noise.clone())
     lerobot_units = adapter.postprocessor(z[..., :ACTION_DIM].clone())  # LeRobot's unnormaliser
     assert lerobot_units[..., JOINT].max() <= limit + 1e-3
+    assert (lerobot_units[..., JOINT] - free[..., JOINT]).abs().max() > 1.0
