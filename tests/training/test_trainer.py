@@ -11,6 +11,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 from tiny import DictData, Regressor
+from torch.optim.optimizer import register_optimizer_step_pre_hook
 
 from barrierflow.training import Callback, Trainer
 from barrierflow.training import checkpoint as ckpt
@@ -130,12 +131,39 @@ def itertools_islice(it, n):
     return itertools.islice(it, n)
 
 
-def test_bf16_and_clipping_train(tmp_path):
+class DtypeRegressor(Regressor):
+    """Records the dtype of the forward's output at each step."""
+
+    def training_step(self, batch: dict, step: int) -> dict[str, torch.Tensor]:
+        self.forward_dtypes = [*getattr(self, "forward_dtypes", []), self.net(batch["x"]).dtype]
+        return super().training_step(batch, step)
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_bf16_and_clipping_train(precision):
+    """The forward runs in bfloat16 under ``precision="bf16"`` (float32 otherwise), and the gradient the
+    optimizer steps with has norm min(‖g‖, max_norm) for the reported pre-clip norm ‖g‖ (fails if autocast is
+    not applied, clipping is skipped or applied after the step, or the reported norm is not ‖g‖)."""
     torch.manual_seed(0)
-    m = Regressor(noisy=False)
-    t = Trainer(max_steps=30, batch_size=16, precision="bf16", grad_clip=0.5)
-    out = t.fit(m, DictData())
-    assert all(h["grad_norm"] >= 0 for h in t.history)
+    m = DtypeRegressor(noisy=False)
+    stepped_norms = []
+
+    def record(optimizer, args, kwargs):
+        grads = [p.grad for p in m.parameters() if p.grad is not None]
+        stepped_norms.append(float(torch.linalg.vector_norm(torch.stack([g.norm() for g in grads]))))
+
+    t = Trainer(max_steps=30, batch_size=16, precision=precision, grad_clip=0.5)
+    handle = register_optimizer_step_pre_hook(record)
+    try:
+        out = t.fit(m, DictData())
+    finally:
+        handle.remove()
+    expected = torch.bfloat16 if precision == "bf16" else torch.float32
+    assert len(m.forward_dtypes) == 30 and set(m.forward_dtypes) == {expected}
+    reported = [h["grad_norm"] for h in t.history]
+    assert len(stepped_norms) == 30 and max(stepped_norms) <= 0.5 * (1 + 1e-5)
+    assert sum(r > 0.5 for r in reported) >= 5  # clipping was really exercised
+    assert stepped_norms == pytest.approx([min(r, 0.5) for r in reported], rel=1e-4)
     assert out["final_loss"] < t.history[0]["loss"]
 
 
