@@ -75,7 +75,7 @@ class ActionSpace:
                 raise ValueError(f"stats: mode IDENTITY needs key 'mean' (for the width), got {sorted(stats)}")
             width = torch.as_tensor(stats["mean"]).numel()
             return cls(torch.ones(width, dtype=torch.float64), policy_dim=policy_dim)
-        return cls(*inverse_affine(stats, mode, eps, "action"), policy_dim)
+        return cls(*inverse_affine(stats, mode, eps, "action", std_eps=eps), policy_dim)  # LeRobot: std + eps
 
     def _cast(self, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         key = (like.dtype, like.device)
@@ -139,7 +139,7 @@ def inverse_affine(
         mode: MEAN_STD, MIN_MAX, QUANTILES or QUANTILE10.
         eps: the normaliser's zero-range value.
         name: the feature, for error messages.
-        std_eps: added to ``std`` (LeRobot's state normaliser divides by std + eps).
+        std_eps: added to ``std`` (LeRobot's normaliser divides actions and state alike by std + eps).
 
     Returns:
         ``(scale, shift)``, float64 tensors of shape (n,).

@@ -1,5 +1,7 @@
 """The sampler loop, the action space and the time-convention adapter."""
 
+from types import SimpleNamespace
+
 import pytest
 import torch
 
@@ -35,14 +37,50 @@ def test_flip_time_reproduces_a_lerobot_style_loop():
     assert torch.allclose(ours, x)
 
 
-def test_action_space_inverts_normalisation_and_padding():
-    stats = {"mean": [1.0, -2.0], "std": [0.5, 3.0], "q01": [0.0, -5.0], "q99": [2.0, 1.0]}
-    for mode in ("MEAN_STD", "QUANTILES"):
-        space = ActionSpace.from_stats(mode, stats, policy_dim=5)
-        q = torch.randn(4, 3, 2, dtype=torch.float64)
-        z = space.from_physical(q)
-        assert z.shape == (4, 3, 5) and (z[..., 2:] == 0).all()
-        assert torch.allclose(space.to_physical(z), q)
+#: LeRobot-style action stats of 3 dimensions; the middle one has zero range in every mode (a joint that never moves)
+STATS = {
+    "mean": [1.0, -2.0, 0.5], "std": [0.5, 0.0, 3.0], "min": [-1.0, 4.0, -9.0], "max": [3.0, 4.0, 9.0],
+    "q01": [-0.5, 4.0, -8.0], "q99": [2.5, 4.0, 7.0], "q10": [0.0, 4.0, -5.0], "q90": [2.0, 4.0, 6.0],
+}
+
+
+def lerobot_unnormaliser(mode):
+    """LeRobot's own UnnormalizerProcessorStep for a 3-dimensional action in ``mode``."""
+    from lerobot.configs.types import FeatureType, PolicyFeature
+    from lerobot.processor import TransitionKey, UnnormalizerProcessorStep, create_transition
+
+    step = UnnormalizerProcessorStep(
+        features={"action": PolicyFeature(FeatureType.ACTION, (3,))},
+        norm_map={FeatureType.ACTION: mode},
+        stats={"action": {k: torch.tensor(v, dtype=torch.float64) for k, v in STATS.items()}},
+    )
+    return lambda z: step(create_transition(action=z.clone()))[TransitionKey.ACTION], step
+
+
+@pytest.mark.parametrize("mode", ["IDENTITY", "MEAN_STD", "MIN_MAX", "QUANTILES", "QUANTILE10"])
+def test_action_space_inverts_normalisation_and_padding(mode):
+    """Both our inverses — ``ActionSpace.from_stats`` and the LeRobot adapter's ``action_space_of`` path
+    (``inverse_affine``) — agree with LeRobot's own unnormaliser in every NormalizationMode, zero-range stats
+    included, and drop/zero the padding (fails for a wrong scale/shift, a missing mode, or a zero-range
+    dimension handled differently from LeRobot's ε rule)."""
+    from lerobot.configs.types import FeatureType, NormalizationMode, PolicyFeature
+
+    from barrierflow.policies.lerobot.processors import action_space_of
+
+    unnormalise, step = lerobot_unnormaliser(NormalizationMode[mode])
+    z = torch.randn(4, 3, 5, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    expected = unnormalise(z[..., :3])
+    policy = SimpleNamespace(
+        config=SimpleNamespace(output_features={"action": PolicyFeature(FeatureType.ACTION, (3,))}, max_action_dim=5)
+    )
+    adapter_space = action_space_of(policy, SimpleNamespace(steps=[step]))  # what from_lerobot uses
+    for space in (ActionSpace.from_stats(mode, STATS, policy_dim=5), adapter_space):
+        # LeRobot holds its stats in float32: agreement to float32 rounding
+        torch.testing.assert_close(space.to_physical(z), expected, rtol=1e-6, atol=1e-12)
+        q = space.to_physical(z)
+        back = space.from_physical(q)
+        assert back.shape == (4, 3, 5) and (back[..., 3:] == 0).all()
+        torch.testing.assert_close(back[..., :3], z[..., :3])
     with pytest.raises(ValueError, match="scale"):
         ActionSpace([1.0, 0.0])
 

@@ -115,5 +115,6 @@ def action_space_of(policy: Any, postprocessor: Any) -> ActionSpace:
             )
         return ActionSpace(torch.ones(dim), policy_dim=policy_dim)
 
-    return ActionSpace(*inverse_affine(stats, mode, step.eps, "action"), policy_dim)
+    # LeRobot divides by std + eps (MEAN_STD): a zero std is then a valid, constant dimension
+    return ActionSpace(*inverse_affine(stats, mode, step.eps, "action", std_eps=step.eps), policy_dim)
 
