@@ -51,7 +51,35 @@ def test_clear_errors():
         PointKinematics(2).position(torch.zeros(3, 3))
 
 
-def test_upstream_joint_type_workaround_still_needed():
-    """Fails when pytorch-kinematics indexes its joint map by MuJoCo's integer type:
-    then delete barrierflow/kinematics/_pk_compat.py."""
+SLIDE_AND_HINGE = """<mujoco><worldbody><body name="cart" pos="0.1 0 0.2">
+  <joint name="rail" type="slide" axis="1 0 0"/><geom type="box" size="0.02 0.02 0.02"/>
+  <body name="arm" pos="0 0 0.1"><joint name="hinge" axis="0 1 0"/><geom type="box" size="0.02 0.02 0.02"/>
+    <site name="tip" pos="0.2 0 0"/></body></body></worldbody></mujoco>"""
+
+
+def test_upstream_joint_type_workaround_still_needed(tmp_path, monkeypatch):
+    """pytorch-kinematics' own joint-type map cannot parse a MuJoCo model (KeyError on MuJoCo's integer joint
+    type); with barrierflow's workaround the slide + hinge chain matches MuJoCo's site positions. Fails when
+    upstream fixes its map (then delete barrierflow/kinematics/_pk_compat.py), or if the workaround maps the
+    joint types wrongly (a slide parsed as a hinge moves the tip along an arc, not the rail)."""
+    from pytorch_kinematics import mjcf as pk_mjcf
+
+    from barrierflow.kinematics import _pk_compat
+    from barrierflow.kinematics.reference import PytorchKinematicsChain
+
+    path = tmp_path / "slide_hinge.xml"
+    path.write_text(SLIDE_AND_HINGE)
     assert upstream_joint_type_bug_present()
+    with monkeypatch.context() as m:
+        m.setattr(pk_mjcf, "JOINT_TYPE_MAP", dict(_pk_compat._ORIGINAL))  # upstream, unpatched
+        with pytest.raises(KeyError):
+            PytorchKinematicsChain.from_mjcf(path, "tip")
+    kin = PytorchKinematicsChain.from_mjcf(path, "tip", joints=["rail", "hinge"])
+    model = mujoco.MjModel.from_xml_path(str(path))
+    data = mujoco.MjData(model)
+    q = torch.tensor([[0.0, 0.0], [0.3, 0.0], [-0.2, 0.7], [0.15, -1.2]], dtype=torch.float64)
+    positions = kin.position(q)
+    for qi, p in zip(q, positions, strict=True):
+        data.qpos[:] = qi.numpy()
+        mujoco.mj_kinematics(model, data)
+        np.testing.assert_allclose(p.numpy(), data.site("tip").xpos, atol=1e-9)
