@@ -45,8 +45,17 @@ def test_bench_safety_schema(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_demo_writes_plot(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """The demo prints its table and saves the PNG."""
-    assert main(["demo", "--out", str(tmp_path), "--batch", "4"]) == 0
+    """The demo prints its table (CBF-FM 100 % safe, the unfiltered flow not) and saves the two-panel PNG at
+    11 × 4.8 in, 130 dpi: red unsafe chunks in the unfiltered (left) panel, blue safe ones only in the CBF-FM
+    (right) panel (fails for a blank or truncated figure, swapped panels, or a table that disagrees)."""
+    from png_checks import ink, read_png
+
+    assert main(["demo", "--out", str(tmp_path), "--batch", "8"]) == 0
     text = capsys.readouterr().out
-    assert "cbf_fm" in text and "unfiltered" in text
-    assert (tmp_path / "safe_sampling.png").stat().st_size > 0
+    rows = {ln.split()[0]: ln.split()[1:] for ln in text.splitlines() if ln.startswith(("unfiltered", "cbf_fm"))}
+    assert rows["cbf_fm"][0] == "100.0%" and float(rows["cbf_fm"][1]) >= 0
+    assert float(rows["unfiltered"][0].rstrip("%")) < 100 and float(rows["unfiltered"][1]) < 0
+    rgb = read_png(tmp_path / "safe_sampling.png", (1430, 624))
+    left, right = rgb[:, : rgb.shape[1] // 2], rgb[:, rgb.shape[1] // 2 :]
+    assert ink(right, "blue") > 5e-3 and ink(left, "blue") < 1e-4  # safe CBF-FM chunks right only
+    assert ink(left, "red") > 1.3 * ink(right, "red")  # unsafe chunks over the (shared) red obstacles, left
