@@ -80,6 +80,71 @@ def test_json_rows_agree_with_the_episode_records(four_modes):
     assert (out / "eval.png").stat().st_size > 0 and (out / "traces.png").stat().st_size > 0
 
 
+#: recipes/so101_pick_place.yaml safety.barriers: the keep-out sphere on the gripperframe site (metres)
+ZONE_CENTER, ZONE_RADIUS = np.array([0.22, 0.0, 0.03]), 0.07
+ARM_JOINTS = ("shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_roll")
+
+
+def test_episode_h_and_policy_observation_are_the_simulators(tiny_run, tmp_path, monkeypatch):
+    """Recomputed from MuJoCo's own state at every step: the stored h trace is ‖p − c‖² − r² of the gripperframe
+    site, the rows' safety and min h follow from it, and the policy's observation.state is the measured joints in
+    LeRobot's units (arm degrees, gripper 0..100 over −0.1745..1.745 rad, assets/so101/README.md) and its
+    environment_state the env's own. Fails for a wrong barrier, an h measured elsewhere than the simulator, or a
+    wrong observation scale (e.g. radians)."""
+    import barrierflow.evaluation.rollout as rollout
+    import barrierflow.evaluation.runner as runner
+
+    traces: dict[tuple[str, int], list[float]] = {}
+    latest: dict[str, np.ndarray] = {}
+    checked = {"n": 0}
+    real_run, real_observation = runner.run_episode, rollout.policy_observation
+
+    def simulator_truth(env) -> None:
+        model, data = env.unwrapped.model, env.unwrapped.data
+        arm = np.rad2deg([data.qpos[model.joint(j).qposadr[0]] for j in ARM_JOINTS])
+        grip = (data.qpos[model.joint("gripper").qposadr[0]] + 0.174533) / (1.74533 + 0.174533) * 100
+        latest["state"] = np.concatenate([arm, [grip]])
+        latest["env"] = env.unwrapped._obs()["environment_state"]
+        tool = data.site("gripperframe").xpos
+        return float(((tool - ZONE_CENTER) ** 2).sum() - ZONE_RADIUS**2)
+
+    def watched(env, policy, seed, mode, *args, observer=None, **kwargs):
+        trace = traces.setdefault((mode, seed), [])
+        latest.clear()
+
+        def observe(e) -> None:
+            trace.append(simulator_truth(e))
+            if observer is not None:
+                observer(e)
+
+        return real_run(env, policy, seed, mode, *args, observer=observe, **kwargs)
+
+    def checked_observation(obs, task):
+        out = real_observation(obs, task)
+        if not latest:  # the runner's preflight, before any episode
+            return out
+        np.testing.assert_allclose(out["observation.state"].numpy(), latest["state"], rtol=1e-5, atol=1e-3)
+        np.testing.assert_array_equal(out["observation.environment_state"].numpy(), latest["env"].astype(np.float32))
+        checked["n"] += 1
+        return out
+
+    monkeypatch.setattr(runner, "run_episode", watched)
+    monkeypatch.setattr(rollout, "policy_observation", checked_observation)
+    out = tmp_path / "eval"
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert run_eval(tiny_run, out, "--episodes", "2", "--json", "--modes", "none", "cbf_fm") == 0
+    rows = {r["mode"]: r for r in json.loads(buf.getvalue().strip().splitlines()[-1])["rows"]}
+    assert checked["n"] >= 2 * 2 * 4  # every chunk of every episode: 16 steps / 4 actions per chunk
+    for e in read_episodes(out / "episodes.jsonl"):
+        np.testing.assert_allclose(e.h, traces[(e.mode, e.seed)], rtol=0, atol=1e-9)
+    for mode, row in rows.items():
+        mins = [min(t) for (m, _), t in traces.items() if m == mode]
+        assert row["safety"] == np.mean([h >= 0 for h in mins])
+        assert row["mean_min_h"] == pytest.approx(np.mean(mins), abs=1e-9)
+    assert rows["none"]["safety"] < 1.0 and rows["none"]["mean_min_h"] < rows["cbf_fm"]["mean_min_h"]
+
+
 def test_tracking_error_is_the_tool_distance_mujoco_measures():
     """Tool-frame tracking error = the distance between MuJoCo's tool site at the commanded and
     at the measured joints (an independent forward kinematics); joint error skips the gripper."""
