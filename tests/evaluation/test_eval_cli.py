@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import yaml
 from eval_tiny_policy import FAST, make_run_dir
+from png_checks import read_png
 
 from barrierflow.cli.main import main
 from barrierflow.config import load_recipe
@@ -77,7 +78,9 @@ def test_json_rows_agree_with_the_episode_records(four_modes):
         assert all(e.steps == 16 and len(e.h) == 17 and len(e.tracking_error) == 16 for e in eps)
     saved = json.loads((out / "results.json").read_text())
     assert saved["complete"] and saved["rows"] == rows and len(saved["episodes"]) == 8
-    assert (out / "eval.png").stat().st_size > 0 and (out / "traces.png").stat().st_size > 0
+    # the plots: one bar group per mode (8.9 × 3.4 in at 120 dpi), one h/error column per mode (14.4 × 5.2 in at 110)
+    read_png(out / "eval.png", (1068, 408))
+    read_png(out / "traces.png", (1584, 572))
 
 
 #: recipes/so101_pick_place.yaml safety.barriers: the keep-out sphere on the gripperframe site (metres)
