@@ -126,8 +126,9 @@ def test_episode_h_and_policy_observation_are_the_simulators(tiny_run, tmp_path,
         out = real_observation(obs, task)
         if not latest:  # the runner's preflight, before any episode
             return out
-        np.testing.assert_allclose(out["observation.state"].numpy(), latest["state"], rtol=1e-5, atol=1e-3)
-        np.testing.assert_array_equal(out["observation.environment_state"].numpy(), latest["env"].astype(np.float32))
+        assert out["observation.state"].shape == (1, 6)  # a batch of one, as LeRobot's preprocess_observation
+        np.testing.assert_allclose(out["observation.state"].numpy()[0], latest["state"], rtol=1e-5, atol=1e-3)
+        np.testing.assert_array_equal(out["observation.environment_state"].numpy()[0], latest["env"].astype(np.float32))
         checked["n"] += 1
         return out
 
