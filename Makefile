@@ -8,13 +8,15 @@ export MUJOCO_GL ?= egl
 .PHONY: setup test demo bench lint
 
 LEROBOT_PLUGIN := integrations/lerobot
+LEROBOT_ENV_PLUGIN := integrations/lerobot_env
 
-$(STAMP): pyproject.toml $(LEROBOT_PLUGIN)/pyproject.toml
+$(STAMP): pyproject.toml $(LEROBOT_PLUGIN)/pyproject.toml $(LEROBOT_ENV_PLUGIN)/pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	@$(BIN)/python -c 'import sys; assert sys.version_info[:2] == (3, 12), f"barrierflow needs Python 3.12, got {sys.version}"'
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	$(BIN)/python -m pip install --quiet -e $(LEROBOT_PLUGIN)
+	$(BIN)/python -m pip install --quiet -e $(LEROBOT_ENV_PLUGIN)
 	@touch $(STAMP)
 
 setup: $(STAMP)

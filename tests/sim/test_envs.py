@@ -83,7 +83,7 @@ def test_barrier_h_matches_chain_kinematics(task: str) -> None:
     p = kin.position(torch.tensor(obs["agent_pos"], dtype=torch.float64)).numpy()
     (b,) = base.barriers
     h = float(((p - b.center) ** 2).sum() - b.radius ** 2) if b.kind == "sphere" else float(b.normal @ p - b.offset)
-    assert info["h"][b.name] == pytest.approx(h, abs=1e-5)
+    assert info["h"][b.name] == pytest.approx(h, abs=1e-6)  # the integrated state, not one substep before
 
 
 @pytest.mark.parametrize(("task", "seeds"), [("so101_pick_place", 4), ("qarm_table_cleanup", 2)])

@@ -130,6 +130,7 @@ class ArmEnv(gym.Env):
             self.robot.to_ctrl(action, *self._grip_ctrl), self._ctrl_lo, self._ctrl_hi
         )
         mujoco.mj_step(self.model, self.data, nstep=self.substeps)
+        mujoco.mj_forward(self.model, self.data)  # sites of the integrated state (mj_step leaves them a substep old)
         self.step_count += 1
         success = self._is_success()
         info = self._info(success)

@@ -186,3 +186,22 @@ def test_wrap_command_takes_the_recipe_safety_section(base_dir, tmp_path):
     assert saved["barriers"] == recipe.barriers and saved["terms"] == recipe.terms
     assert (saved["alpha"], saved["kappa"], saved["inflate"]) == (3.0, recipe.kappa, recipe.inflate)
     assert saved["cbf_fm"] is True and saved["e2e"] is True
+
+
+def test_a_later_uncertifiable_chunk_holds_the_last_sent_command(base_dir, safety, raw_observation, caplog):
+    """After commands were sent, a chunk without certificate repeats the last one sent (not the measured state)."""
+    from lerobot_policy_barrierflow.modeling_barrierflow_safe import BarrierflowSafePolicy
+
+    policy = BarrierflowSafePolicy.wrap(base_dir, safety, n_action_steps=1)
+    pre, post = policy.processors
+    batch = pre(dict(raw_observation))
+    sent = post(policy.select_action(batch))
+    assert policy.safety_report["rejected_chunks"] == 0
+    assert (sent - torch.tensor([REST])).abs().max() > 1.0  # the policy moved away from the measured state
+    with torch.no_grad():
+        policy.base.model.action_out_proj.weight[0, 0] = float("nan")
+    held = post(policy.select_action(batch))
+    torch.testing.assert_close(held, sent, atol=1e-4, rtol=0)
+    report = policy.safety_report
+    assert report["chunks"] == 2 and report["rejected_chunks"] == 1
+    assert "chunk not sent" in caplog.text
