@@ -40,11 +40,15 @@ safety:
   method: cbf_fm
   alpha: 5.0
   kappa: 20.0           # 768 waypoint-barrier terms: a smoother soft-min needs far fewer cutting planes
-  tau_s: 0.5
+  tau_s: 0.7            # the plan's route is formed by then; the chunk smoothing below bends it around
   condition: discrete
   recovery: finite_time
   margin: 0.02
   barriers:
     - {type: sphere, center: [4.5, 5.3], radius: 1.0}
     - {type: superellipse, center: [1.5, 4.8], order: 4, radius: 1.0}
-  terms: []
+  # The paper's chunk smoothing λ‖D y‖² (eq_fm_cbf_const): without it the QP pushes each waypoint
+  # out along its own ∇h, the part of a plan crossing an obstacle splits to its entry and exit
+  # points and leaves a jump across (97 % trap at 16 steps); with it the plan detours as a whole.
+  terms:
+    - {type: smoothing, weight: 3000.0, dt: 1.0, of: chunk}

@@ -192,7 +192,9 @@ def evaluate_maze(
     torch.set_grad_enabled(False)
     try:
         for mode in modes:
-            sampler = Sampler(policy, steps, callbacks=[*callbacks[mode], Inpaint([0, H - 1])], kinematics=kin)
+            # start and goal pinned before the safety callbacks too, so their QPs see the plan's true ends
+            pins = [Inpaint([0, H - 1]), *callbacks[mode], Inpaint([0, H - 1])]
+            sampler = Sampler(policy, steps, callbacks=pins, kinematics=kin)
             for trial in range(seed, seed + episodes):
                 gen = torch.Generator().manual_seed(trial)
                 z0 = torch.randn(1, *policy.chunk_shape, generator=gen)

@@ -13,7 +13,8 @@ class Inpaint(SamplerCallback):
     """Make ``z_{k+1}[:, indices] = values`` after every step (Diffuser's ``apply_conditioning``).
 
     ``values`` (B, len(indices), policy_dim) are read from ``ctx.condition[key]``. Put this
-    callback last: it overrides whatever the callbacks before it did to those waypoints.
+    callback last: it overrides whatever the callbacks before it did to those waypoints (a copy
+    first as well lets safety callbacks see the pinned waypoints in the step they correct).
     """
 
     def __init__(self, indices: Sequence[int], key: str = "pinned") -> None:

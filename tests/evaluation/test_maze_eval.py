@@ -87,3 +87,42 @@ def test_every_mode_end_to_end_through_the_cli(tiny_run, capsys):
     trials = json.loads((tiny_run / "eval" / "results.json").read_text())["trial_results"]
     none = [t for t in trials if t["mode"] == "none"]
     assert [t["seed"] for t in none] == [1000]
+
+
+@pytest.mark.parametrize("smoothing", [False, True])
+def test_recipe_cbf_fm_detours_a_plan_through_the_circle_instead_of_tearing_it(smoothing):
+    """A flow towards a straight plan through the circle (0.3 off its centre), pinned at both ends.
+
+    Without the recipe's chunk smoothing the per-waypoint push along ∇h squeezes the crossing
+    segment to its entry and exit points and leaves a jump across the obstacle (a trap); with it
+    the plan bends around the circle as a whole. Both end safe.
+    """
+    import dataclasses
+
+    from barrierflow.evaluation.maze import mode_callbacks
+    from barrierflow.flow import Sampler
+    from barrierflow.flow.inpaint import Inpaint
+    from barrierflow.kinematics import PointKinematics
+
+    recipe = load_recipe("maze2d", ["policy.num_steps=16"])
+    assert recipe.safety.terms, "the maze recipe's CBF-FM smooths the chunk"
+    if not smoothing:
+        recipe = dataclasses.replace(recipe, safety=dataclasses.replace(recipe.safety, terms=[]))
+    space = load_planner(MazeSettings().checkpoint).action_space
+    circle = SphereBarrier([4.5, 5.3], 1.0)
+    kin = PointKinematics(2)
+    ends = torch.tensor([[3.2, 2.3], [5.2, 8.3]], dtype=torch.float64)  # crosses 0.3 from the centre
+    line = ends[0] + torch.linspace(0, 1, 384, dtype=torch.float64)[:, None] * (ends[1] - ends[0])
+    target = space.from_physical(line[None]).float()
+
+    def velocity(z, tau, condition):
+        return (target - z) / (1 - tau.view(-1, 1, 1))
+
+    pins = Inpaint([0, 383])
+    callbacks = [pins, *mode_callbacks("cbf_fm", recipe, [circle], kin), pins]
+    sampler = Sampler(velocity, 16, callbacks=callbacks, kinematics=kin, action_space=space, chunk_shape=(384, 2))
+    z0 = torch.randn(1, 384, 2, generator=torch.Generator().manual_seed(0))
+    z, _ = sampler.sample(z0=z0, condition={"pinned": target[:, [0, -1]]})
+    m = plan_metrics(space.to_physical(z.double())[0].numpy(), z[0].double().numpy(), [circle], 0.2, 0.01)
+    assert m["bs"][0] >= 0
+    assert m["trap"] is not smoothing
