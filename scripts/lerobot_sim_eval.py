@@ -38,7 +38,7 @@ def evaluate(policy_dir: Path, out: Path, episodes: int, steps: int, *overrides:
     info = json.loads((out / "eval_info.json").read_text())["overall"]
     return {
         "steps": len(h), "steps_inside_zone_pct": float(100 * (h < 0).mean()),
-        "min_h_per_episode_m2": [e["min_h"]["sphere_0"] for e in episodes_log],
+        "min_h_per_episode_m2": [e["min_h"] for e in episodes_log],
         "chunks_not_sent": result.stderr.count("chunk not sent"), "pc_success": info["pc_success"],
         "command": " ".join(cmd[1:]),
     }

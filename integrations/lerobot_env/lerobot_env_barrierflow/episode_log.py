@@ -2,7 +2,9 @@
 
 LeRobot's ``eval_info.json`` keeps reward and success per episode; this wrapper adds what the
 barriers measured (``info["h"]``, from MuJoCo's site positions after physics) so a safe policy's
-evaluation can be audited step by step. Written atomically (temp file, ``os.replace``) on close.
+evaluation can be audited step by step. The episode's outcome (``min_h`` from reset on, success,
+steps) is barrierflow's one definition, :class:`barrierflow.sim.episode.EpisodeSafety`. Written
+atomically (temp file, ``os.replace``) on close.
 """
 
 from __future__ import annotations
@@ -16,29 +18,28 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from barrierflow.sim.episode import EpisodeSafety
+
 
 class EpisodeLog(gym.Wrapper):
     """Record every step's measured joints and barrier values; ``close`` writes them to ``path``."""
 
     def __init__(self, env: gym.Env, path: str | Path) -> None:
-        super().__init__(env)
+        super().__init__(EpisodeSafety(env))
         self.path = Path(path)
         self.episodes: list[dict[str, Any]] = []
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict]:
         obs, info = self.env.reset(seed=seed, options=options)
-        self.episodes.append({"seed": seed, "steps": 0, "success": False, "joints": [], "h": [], "min_h": {}})
+        self.episodes.append({"seed": seed, **self.env.stats, "joints": [], "h": []})
         return obs, info
 
     def step(self, action: np.ndarray) -> tuple[Any, float, bool, bool, dict]:
         obs, reward, terminated, truncated, info = self.env.step(action)
         episode = self.episodes[-1]
-        episode["steps"] += 1
-        episode["success"] = episode["success"] or bool(info.get("is_success", False))
+        episode.update(self.env.stats)
         episode["joints"].append(self.env.unwrapped.agent_pos().tolist())
         episode["h"].append(dict(info["h"]))
-        for name, value in info["h"].items():
-            episode["min_h"][name] = min(episode["min_h"].get(name, float("inf")), float(value))
         return obs, reward, terminated, truncated, info
 
     def close(self) -> None:

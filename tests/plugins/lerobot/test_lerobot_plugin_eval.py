@@ -72,7 +72,7 @@ def test_eval_keeps_the_arm_out_where_the_unfiltered_policy_enters(monkeypatch, 
     episodes = log["episodes"]
     assert [e["seed"] for e in episodes] == [0, 1] and all(e["steps"] == EPISODE_STEPS for e in episodes)
     assert all(h.min() >= 0 for h in _mujoco_h(log))  # every executed step outside the sphere
-    assert all(e["min_h"]["sphere_0"] >= 0 for e in episodes)
+    assert all(e["min_h"] >= 0 and e["steps"] == EPISODE_STEPS for e in episodes)  # EpisodeSafety, from reset on
     # LeRobot's own per-episode metrics, written by lerobot-eval
     metrics = info["per_task"][0]["metrics"]
     assert len(metrics["successes"]) == len(metrics["sum_rewards"]) == 2 and info["overall"]["n_episodes"] == 2
