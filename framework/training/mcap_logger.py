@@ -176,6 +176,7 @@ def read_log(path: str | Path) -> tuple[list[tuple[str, int, dict[str, Any]]], b
     """``(messages, complete)``: :func:`read_messages` plus whether the file ended properly."""
     from mcap.exceptions import McapError
     from mcap.reader import NonSeekingReader
+    from zstandard import ZstdError
 
     path = Path(path)
     out: list[tuple[str, int, dict[str, Any]]] = []
@@ -188,8 +189,8 @@ def read_log(path: str | Path) -> tuple[list[tuple[str, int, dict[str, Any]]], b
         try:
             for _schema, channel, message in NonSeekingReader(f).iter_messages(log_time_order=False):
                 out.append((channel.topic, message.log_time, json.loads(message.data)))
-        except (McapError, EOFError, ValueError, KeyError, struct.error):
-            complete = False  # cut inside a record: keep what came before
+        except (McapError, EOFError, ValueError, KeyError, struct.error, ZstdError, OverflowError, MemoryError):
+            complete = False  # cut or damaged inside a record (chunk, length field): keep what came before
     if complete:
         complete = _has_footer(path)
     return out, complete

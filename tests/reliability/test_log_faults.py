@@ -88,15 +88,17 @@ def test_truncated_logs_read_a_prefix(faults, tmp_path):
         if got != truth[: len(got)] or complete:
             bad.append(cut)
     faults.record(f"{len(cuts)} random truncations read a prefix", not bad, lost_data=bool(bad), detail=str(bad))
-    flipped = bytearray(data)
-    for i in rng.sample(range(40, len(data)), 20):
-        flipped[i] ^= 0xFF
-    (tmp_path / "flip.mcap").write_bytes(bytes(flipped))
-    try:
-        read_log(tmp_path / "flip.mcap")
-        faults.record("bit flips inside a log: read without a crash", True)
-    except Exception as err:  # a crash is what this case catches
-        faults.record("bit flips inside a log: read without a crash", False, detail=repr(err))
+    crashes = []
+    for seed in range(60):  # damaged length fields once crashed with OverflowError / MemoryError (seeds 11, 50)
+        flipped = bytearray(data)
+        for i in random.Random(seed).sample(range(40, len(data)), 20):
+            flipped[i] ^= 0xFF
+        (tmp_path / "flip.mcap").write_bytes(bytes(flipped))
+        try:
+            read_log(tmp_path / "flip.mcap")
+        except Exception as err:  # a crash is what this case catches
+            crashes.append(f"seed {seed}: {err!r}"[:120])
+    faults.record("bit flips inside a log: read without a crash", not crashes, detail="; ".join(crashes[:3]))
 
 
 def test_logs_names_empty_and_foreign_files(faults, tmp_path):
