@@ -6,6 +6,7 @@ import math
 import numbers
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -53,6 +54,13 @@ class CBFFM(SamplerCallback):
     ``recovery="finite_time"`` instead demands that h climb linearly to ``margin`` within
     the remaining steps (discrete: target h_k + (margin − h_k)/K_left; continuous: rate
     (margin − h)/(1 − τ)), reported per step as ``cbf_recovering``.
+
+    A chunk that is inside the barrier while the flow is carrying it out — the flow's own
+    prediction of the final chunk, z + (1 − τ)v (in the box), is safe — is left to the flow
+    (``cbf_passing``): holding it to an approach would push it back along ∇h against the flow
+    and end unsafe a chunk the unfiltered flow ends safe. ``summary["cbf_certified"]`` marks the
+    chunks whose last iterate the discrete condition evaluated exactly at h ≥ 0;
+    ``cbf_unmet_steps`` counts the steps whose target stayed unmet after the cuts and the brake.
     """
 
     kind = "callback"
@@ -104,15 +112,20 @@ class CBFFM(SamplerCallback):
         self.recovery = recovery
         self.margin = float(margin)
         self.smoothing, self.box = _split_terms(terms)
+        # Shared by every run of this instance and never changed after this: per-run state lives in
+        # ``ctx.scratch`` (:class:`_Run`), so one instance may serve interleaved samplers.
         self.qp = None
         self._cut_qp = ChunkQP(relax_weight=relax_weight)
         if self.smoothing is not None or self.box is not None:
             self.qp = ChunkQP(
                 dt=(self.smoothing or self.box).dt,
                 smoothing=self.smoothing.weight if self.smoothing else 0.0,
+                vmin=None if self.box is None else self.box.vmin,
+                vmax=None if self.box is None else self.box.vmax,
                 relax_weight=relax_weight,
                 smooth_correction=self.smoothing is not None and self.smoothing.of == "correction",
             )
+        self._scratch_key = f"CBFFM@{id(self):x}"
 
     # -- barrier evaluation -------------------------------------------------------------
     def _kin(self, ctx: StepContext) -> Kinematics:
@@ -142,54 +155,50 @@ class CBFFM(SamplerCallback):
                 f"got {self.alpha * ctx.dtau:.3g} with {ctx.num_steps} steps; lower alpha or add steps"
             )
         kin = self._kin(ctx)
+        box_steps = None
         if self.box is not None:
-            bounds = self.box.bounds(ctx.action_space.dim)
-            self.qp.set_box(*bounds)
-            self._box_steps = tuple(b * self.box.dt for b in bounds)  # per-waypoint step limits
+            box_steps = tuple(b * self.box.dt for b in self.box.bounds(ctx.action_space.dim))
             if self.box.from_state and ctx.robot_state is None:
                 raise ValueError("VelocityBox(from_state=True): pass robot_state= to Sampler.sample")
-        self._first_active = next(
-            (k for k in range(ctx.num_steps) if k * ctx.dtau >= self.tau_s - 1e-9), ctx.num_steps
-        )
-        q0 = ctx.action_space.to_physical(ctx.z).to(torch.float64)
-        self._h_prev = self.chunk_h(q0, kin)
-        self._h_start = self._h_prev
-        self._h_tau_s = None
-        self._decay = torch.zeros_like(self._h_prev)
-        self._relaxed = torch.zeros_like(self._h_prev, dtype=torch.long)
-        self._singular = torch.zeros_like(self._relaxed)
-        self._braked = torch.zeros_like(self._relaxed)
-        self._h_hold = None  # h of the chunk that holds the robot state, once per sample
-        self._active_steps = 0
-        self._warm = None
+        first_active = next((k for k in range(ctx.num_steps) if k * ctx.dtau >= self.tau_s - 1e-9), ctx.num_steps)
+        h0 = self.chunk_h(ctx.action_space.to_physical(ctx.z).to(torch.float64), kin)
+        ctx.scratch[self._scratch_key] = _Run(first_active, box_steps, h0)
+
+    def _run(self, ctx: StepContext) -> _Run:
+        run = ctx.scratch.get(self._scratch_key)
+        if run is None:
+            raise RuntimeError("CBFFM: on_sample_start was not called for this sampling run")
+        return run
 
     def on_velocity(self, ctx: StepContext) -> torch.Tensor | None:
+        run = self._run(ctx)
         kin = self._kin(ctx)
         space = ctx.action_space
         q = space.to_physical(ctx.z).to(torch.float64)
-        if ctx.step < self._first_active:
+        if ctx.step < run.first_active:
             if ctx.step > 0:
-                self._track_decay(self.chunk_h(q, kin), ctx.dtau)
-            ctx.trace.log("h", self._h_prev)
-            ctx.trace.log("active", torch.zeros_like(self._h_prev, dtype=torch.bool))
+                run.track_decay(self.chunk_h(q, kin), ctx.dtau)
+            ctx.trace.log("h", run.h_prev)
+            ctx.trace.log("active", torch.zeros_like(run.h_prev, dtype=torch.bool))
             return None
         t0 = time.perf_counter()
         h, grad = self.chunk_h_and_grad(q, kin)
-        if self._h_tau_s is None:
+        if run.h_tau_s is None:
             if ctx.step > 0:
-                self._track_decay(h, ctx.dtau)
-            self._h_tau_s = h
-        self._active_steps += 1
+                run.track_decay(h, ctx.dtau)
+            run.h_tau_s = h
+        run.active_steps += 1
         dq = space.velocity_to_physical(ctx.v).to(torch.float64)
         y0 = q + dq * ctx.dtau
-        recovering = (h < 0) if self.recovery == "finite_time" else torch.zeros_like(h, dtype=torch.bool)
         start = ctx.robot_state.to(torch.float64) if self.box is not None and self.box.from_state else None
+        passing = self._passing_through(run, q, dq, h, ctx, kin, start)
+        recovering = (h < 0) & ~passing if self.recovery == "finite_time" else torch.zeros_like(h, dtype=torch.bool)
         if self.condition == "continuous":
-            result, y, residual, solve_s = self._continuous_step(ctx, q, h, grad, y0, recovering, start)
+            result, y, residual, solve_s = self._continuous_step(run, ctx, q, h, grad, y0, recovering, passing, start)
         else:
-            result, y, residual, solve_s = self._discrete_step(ctx, kin, h, y0, recovering, start)
-        self._relaxed += (result.status == RELAXED).long()
-        self._singular += (result.status == SINGULAR).long()
+            result, y, residual, solve_s = self._discrete_step(run, ctx, kin, h, y0, recovering, passing, start)
+        run.relaxed += (result.status == RELAXED).long()
+        run.singular += (result.status == SINGULAR).long()
         delta_phys = (y - y0) / ctx.dtau
         ctx.trace.log("h", h)
         mu = result.mu if result.mu.dim() == 1 else result.mu.sum(1)
@@ -199,20 +208,43 @@ class CBFFM(SamplerCallback):
         ctx.trace.log("cbf_ms", (time.perf_counter() - t0) * 1e3)
         if residual is not None:
             ctx.trace.log("cbf_residual", residual)
+            run.unmet += (residual > 0).long()
         if self.recovery == "finite_time":
             ctx.trace.log("cbf_recovering", recovering)
+        ctx.trace.log("cbf_passing", passing)
         return space.velocity_from_physical(delta_phys).to(ctx.v.dtype)
 
-    def _continuous_step(self, ctx, q, h, grad, y0, recovering, start):
-        """``eq_fm_cbf``: ∂h/∂z·(v + δ) ≥ −α h, one row at the current chunk."""
+    def _passing_through(self, run, q, dq, h, ctx, kin, start) -> torch.Tensor:
+        """Samples (B,) inside the barrier (h < 0) whose flow already carries them out: the flow's own
+        prediction of the final chunk, x̂₁ = z + (1 − τ)v — projected into the velocity box when
+        outside it, where the box, not the flow, decides where the chunk ends — is safe (h ≥ margin).
+
+        The barrier row is dropped for them. Holding such a chunk to a monotone approach instead
+        pushes it back along ∇h against a flow that would pass through the zone, and the push
+        outlives the step: the filter then ends unsafe a chunk the unfiltered flow ends safe
+        (issue 14). At the last step x̂₁ is the Euler iterate itself, so the gate is exact there.
+        """
+        inside = h < 0
+        x1 = q + (1.0 - ctx.tau) * dq
+        if self.box is not None:
+            outside_box = inside & ~self._in_box(run, x1, start)
+            if bool(outside_box.any()):
+                boxed = self.qp.solve(x1, torch.zeros_like(x1), torch.full_like(h, -1.0), ctx.dtau, start=start).y
+                x1 = torch.where(outside_box[:, None, None], boxed, x1)
+        return inside & (self.chunk_h(x1, kin) >= self.margin)
+
+    def _continuous_step(self, run, ctx, q, h, grad, y0, recovering, passing, start):
+        """``eq_fm_cbf``: ∂h/∂z·(v + δ) ≥ −α h, one row at the current chunk (none when passing through)."""
         rate = -self.alpha * h
         if self.recovery == "finite_time":
             rate = torch.where(recovering, torch.maximum(rate, (self.margin - h) / max(1.0 - ctx.tau, ctx.dtau)), rate)
         b = (grad * q).flatten(1).sum(1) + rate * ctx.dtau
-        result, solve_s = self._solve(y0, grad, b, ctx.dtau, start)
+        keep = ~passing
+        grad, b = grad * keep[:, None, None], torch.where(keep, b, -1.0)  # the row 0 ≥ −1: always met
+        result, solve_s = self._solve(run, y0, grad, b, ctx.dtau, start)
         return result, result.y, None, solve_s
 
-    def _discrete_step(self, ctx, kin, h, y0, recovering, start):
+    def _discrete_step(self, run, ctx, kin, h, y0, recovering, passing, start):
         """h(z_{k+1}) ≥ (1 − αΔτ) h(z_k) on the Euler iterate, by cutting planes from z + vΔτ.
 
         The first linearisation is at the terms-only iterate (the QP without a barrier row:
@@ -223,21 +255,23 @@ class CBFFM(SamplerCallback):
         if self.recovery == "finite_time":
             left = ctx.num_steps - ctx.step
             target = torch.where(recovering, torch.maximum(target, h + (self.margin - h) / left), target)
+        target = torch.where(passing, -math.inf, target)
         if start is not None:
             # A from-state box keeps the chunk near the robot: the level that holding the state
             # keeps, h(hold), is always reachable, a higher one may not be.
-            if self._h_hold is None:
-                self._h_hold = self.chunk_h(start[:, None].expand_as(y0), kin)
-            target = torch.minimum(target, self._h_hold)
+            if run.h_hold is None:
+                run.h_hold = self.chunk_h(start[:, None].expand_as(y0), kin)
+            target = torch.minimum(target, run.h_hold)
         # Cuts aim a hair above the target: for a concave h the linearisation over-estimates
         # h, and the small lift absorbs that once the iterates are close.
-        lift = 1e-7 * (1 + target.abs())
+        lift = 1e-7 * (1 + torch.where(passing, 0.0, target).abs())
+        keep = (~passing)[:, None, None]
         solve_s = 0.0
         free = None
-        if (self.smoothing is None or self.smoothing.of == "correction") and self._in_box(y0, start):
+        if (self.smoothing is None or self.smoothing.of == "correction") and bool(self._in_box(run, y0, start).all()):
             base = y0  # the terms-only QP's solution is y0 itself: no solve
         else:
-            free, solve_s = self._solve(y0, torch.zeros_like(y0), torch.full_like(h, -1.0), ctx.dtau, start)
+            free, solve_s = self._solve(run, y0, torch.zeros_like(y0), torch.full_like(h, -1.0), ctx.dtau, start)
             base = free.y
         y, h_y, g_y = base, *self.chunk_h_and_grad(base, kin)
         rows_a, rows_b = [], []
@@ -248,30 +282,31 @@ class CBFFM(SamplerCallback):
                 break  # met, or every unmet sample's cut is incompatible with the box: more cuts won't help
             # Keep every linearisation, so a soft-min that switches waypoints between
             # iterates keeps the earlier ones satisfied.
-            rows_a.append(g_y)
-            rows_b.append(target + lift - h_y + (g_y * y).flatten(1).sum(1))
+            rows_a.append(g_y * keep)
+            rows_b.append(torch.where(passing, -1.0, target + lift - h_y + (g_y * y).flatten(1).sum(1)))
             if len(rows_a) == 1:
-                result, dt_solve = self._solve(y0, rows_a[0], rows_b[0], ctx.dtau, start)
+                result, dt_solve = self._solve(run, y0, rows_a[0], rows_b[0], ctx.dtau, start)
             else:
-                result, dt_solve = self._solve(y0, torch.stack(rows_a, 1), torch.stack(rows_b, 1), ctx.dtau, start)
+                result, dt_solve = self._solve(run, y0, torch.stack(rows_a, 1), torch.stack(rows_b, 1), ctx.dtau, start)
             solve_s += dt_solve
             y = result.y
             h_y, g_y = self.chunk_h_and_grad(y, kin)
         if result is None:  # no cut was needed
             result = free if free is not None else project_halfspace(y0, torch.zeros_like(y0), torch.full_like(h, -1.0))
         if ctx.robot_state is not None and bool((h_y < target).any()):
-            y, h_y = self._brake(y, h_y, target, ctx.robot_state.to(y), kin)
+            y, h_y = self._brake(run, y, h_y, target, ctx.robot_state.to(y), kin)
+        run.h_last = h_y
         return result, y, torch.relu(target - h_y), solve_s
 
-    def _in_box(self, y: torch.Tensor, start: torch.Tensor | None) -> bool:
-        """Whether every chunk's finite-difference velocities (from the state when anchored) are in the box."""
+    def _in_box(self, run: _Run, y: torch.Tensor, start: torch.Tensor | None) -> torch.Tensor:
+        """Per chunk (B,): whether its finite-difference velocities (from the state when anchored) are in the box."""
         if self.box is None:
-            return True
-        lo, hi = (b.to(y) for b in self._box_steps)
+            return torch.ones(y.shape[0], dtype=torch.bool, device=y.device)
+        lo, hi = (b.to(y) for b in run.box_steps)
         steps = torch.diff(y if start is None else torch.cat([start[:, None], y], 1), dim=1)
-        return bool(((steps >= lo) & (steps <= hi)).all())
+        return ((steps >= lo) & (steps <= hi)).flatten(1).all(1)
 
-    def _brake(self, y: torch.Tensor, h_y: torch.Tensor, target: torch.Tensor, state: torch.Tensor,
+    def _brake(self, run: _Run, y: torch.Tensor, h_y: torch.Tensor, target: torch.Tensor, state: torch.Tensor,
                kin: Kinematics, grid: int = 8) -> tuple[torch.Tensor, torch.Tensor]:
         """Where the cuts leave the target unmet, slow the chunk down towards holding the robot's
         state: y(t) = hold + t(y − hold) with the largest t ∈ {0, 1/grid, …, 1} whose exact h meets
@@ -288,48 +323,46 @@ class CBFFM(SamplerCallback):
         pick = ok.long().argmax(1)  # the largest t that meets it (t runs from 1 down to 0)
         unmet = h_y < target
         pick = torch.where(unmet, pick, torch.zeros_like(pick))
-        self._braked += (pick > 0).long()
+        run.braked += (pick > 0).long()
         rows = torch.arange(B)
         return cand[rows, pick], h_cand[rows, pick]
 
-    def _track_decay(self, h_now: torch.Tensor, dtau: float) -> None:
-        """Empirical worst-case decay rate M of h before τ_s (Theorem 3)."""
-        self._decay = torch.maximum(self._decay, -(h_now - self._h_prev) / dtau)
-        self._h_prev = h_now
-
-    def _solve(self, y0, a, b, dtau, start):
+    def _solve(self, run, y0, a, b, dtau, start):
         """One barrier row: closed form (``eq_qp_sol``) or the QP; several rows: the QP."""
         t0 = time.perf_counter()
         if self.qp is None and a.dim() == 3:
             result = project_halfspace(y0, a, b)
         else:
             qp = self.qp or self._cut_qp
-            result = qp.solve(y0, a, b, dtau, start=start, warm_start=self._warm)
-            self._warm = result.warm_start()
+            result = qp.solve(y0, a, b, dtau, start=start, warm_start=run.warm)
+            run.warm = result.warm_start()
         return result, time.perf_counter() - t0
 
     def on_sample_end(self, ctx: StepContext) -> None:
+        run = self._run(ctx)
         kin = self._kin(ctx)
         q = ctx.action_space.to_physical(ctx.z).to(torch.float64)
         per_waypoint = self.waypoint_h(q, kin)
         h_end = chunk_barrier_value(per_waypoint, self.kappa)
-        tau_s = self._first_active * ctx.dtau
-        start_level = self._h_start - self._decay * tau_s
-        k_active = self._active_steps
+        tau_s = run.first_active * ctx.dtau
+        start_level = run.h_start - run.decay * tau_s
+        k_active = run.active_steps
         ctx.trace.summary.update(
             {
-                "h_start": self._h_start,
-                "h_tau_s": self._h_tau_s if self._h_tau_s is not None else h_end,
+                "h_start": run.h_start,
+                "h_tau_s": run.h_tau_s if run.h_tau_s is not None else h_end,
                 "h_end": h_end,
                 "min_h_end": per_waypoint.flatten(1).amin(1),
-                "decay_M": self._decay,
+                "decay_M": run.decay,
                 "theorem3_bound": start_level * math.exp(-self.alpha * (1.0 - tau_s)),
                 "discrete_bound": start_level * (1.0 - self.alpha * ctx.dtau) ** k_active
                 if self.alpha * ctx.dtau < 1
                 else torch.full_like(h_end, float("nan")),
-                "cbf_relaxed_steps": self._relaxed,
-                "cbf_singular_steps": self._singular,
-                "cbf_braked_steps": self._braked,
+                "cbf_relaxed_steps": run.relaxed,
+                "cbf_singular_steps": run.singular,
+                "cbf_braked_steps": run.braked,
+                "cbf_unmet_steps": run.unmet,
+                "cbf_certified": torch.zeros_like(h_end, dtype=torch.bool) if run.h_last is None else run.h_last >= 0,
                 "cbf_condition": self.condition,
                 "cbf_tau_s_effective": tau_s,
             }
@@ -340,6 +373,36 @@ class CBFFM(SamplerCallback):
             f"CBFFM(barriers={self.barriers}, alpha={self.alpha}, kappa={self.kappa}, tau_s={self.tau_s}, "
             f"condition={self.condition!r}, terms={[t for t in (self.smoothing, self.box) if t]})"
         )
+
+
+@dataclass
+class _Run:
+    """Per-sample state of one sampling run, kept in ``ctx.scratch``: the callback itself stays shareable."""
+
+    first_active: int  # the first step with τ ≥ τ_s
+    box_steps: tuple[torch.Tensor, torch.Tensor] | None  # per-waypoint step limits of the box
+    h_start: torch.Tensor  # h of the noise (B,)
+    h_prev: torch.Tensor = None
+    h_tau_s: torch.Tensor | None = None
+    decay: torch.Tensor = None  # empirical worst-case decay rate M of h before τ_s (Theorem 3)
+    relaxed: torch.Tensor = None
+    singular: torch.Tensor = None
+    braked: torch.Tensor = None
+    unmet: torch.Tensor = None
+    h_last: torch.Tensor | None = None  # the discrete condition's exact h of its last iterate
+    h_hold: torch.Tensor | None = None  # h of the chunk that holds the robot state
+    active_steps: int = 0
+    warm: tuple | None = None  # the QP's last active set
+
+    def __post_init__(self) -> None:
+        self.h_prev = self.h_start
+        self.decay = torch.zeros_like(self.h_start)
+        self.relaxed = torch.zeros_like(self.h_start, dtype=torch.long)
+        self.singular, self.braked, self.unmet = (torch.zeros_like(self.relaxed) for _ in range(3))
+
+    def track_decay(self, h_now: torch.Tensor, dtau: float) -> None:
+        self.decay = torch.maximum(self.decay, -(h_now - self.h_prev) / dtau)
+        self.h_prev = h_now
 
 
 def _finite_number(x: object) -> bool:

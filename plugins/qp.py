@@ -101,17 +101,14 @@ class ChunkQP:
         self.dt = float(dt)
         self.smoothing = float(smoothing)
         self.smooth_correction = bool(smooth_correction)
-        self.set_box(vmin, vmax)
+        # Per-joint velocity bounds (one value or n): fixed at construction, so that one solver can
+        # serve concurrent solves; nothing of a solve is kept on the instance.
+        self.vmin = None if vmin is None else _frozen(vmin)
+        self.vmax = None if vmax is None else _frozen(vmax)
         self.relax_weight = float(relax_weight)
         self.max_iter = max_iter
         self.pdas_iters = 8  # plain primal-dual updates before the anti-cycling rule
         self.tol = tol
-
-    def set_box(self, vmin: torch.Tensor | np.ndarray | None, vmax: torch.Tensor | np.ndarray | None) -> None:
-        """Per-joint velocity bounds (length n), or None for no box."""
-        self.vmin = None if vmin is None else np.asarray(vmin, dtype=np.float64)
-        self.vmax = None if vmax is None else np.asarray(vmax, dtype=np.float64)
-        self._bounds_key = None
 
     def solve(
         self,
@@ -309,14 +306,7 @@ class ChunkQP:
         return y, mu
 
     def _bounds(self, n: int, H: int, anchored: bool) -> tuple[np.ndarray, np.ndarray]:
-        key = (n, H, anchored)
-        if self._bounds_key != key:
-            lo = np.broadcast_to(self.vmin.reshape(-1, 1), (n, H)).copy()
-            hi = np.broadcast_to(self.vmax.reshape(-1, 1), (n, H)).copy()
-            if not anchored:
-                lo[:, 0], hi[:, 0] = -np.inf, np.inf
-            self._bounds_key, self._bounds_val = key, (lo, hi)
-        return self._bounds_val
+        return _box_bounds(self.vmin.tobytes(), self.vmin.size, self.vmax.tobytes(), self.vmax.size, n, H, anchored)
 
     @staticmethod
     def _infeasible(e: np.ndarray, lo: np.ndarray, hi: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -325,6 +315,24 @@ class ChunkQP:
             best = np.where(e > 0, e * hi, e * lo)
         best = np.where(e == 0, 0.0, best)
         return best.sum((2, 3)) < b - 1e-9 * (1 + np.abs(b))
+
+
+def _frozen(x) -> np.ndarray:
+    out = np.array(x.detach().cpu() if isinstance(x, torch.Tensor) else x, dtype=np.float64).reshape(-1)
+    out.setflags(write=False)
+    return out
+
+
+@lru_cache(maxsize=64)
+def _box_bounds(vmin: bytes, n_lo: int, vmax: bytes, n_hi: int, n: int, H: int, anchored: bool):
+    """Bounds (n, H) on w: the per-joint box on every velocity, w₀ free unless anchored to the state; cached."""
+    lo = np.broadcast_to(np.frombuffer(vmin).reshape(n_lo, 1), (n, H)).copy()
+    hi = np.broadcast_to(np.frombuffer(vmax).reshape(n_hi, 1), (n, H)).copy()
+    if not anchored:
+        lo[:, 0], hi[:, 0] = -np.inf, np.inf
+    for array in (lo, hi):  # shared through the cache: never updated in place
+        array.setflags(write=False)
+    return lo, hi
 
 
 def _primal_rule(up, down, new_up, new_down, r, tol):

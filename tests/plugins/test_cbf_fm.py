@@ -182,18 +182,23 @@ def test_numeric_parameters_accept_numpy_and_one_element_tensors_but_not_bools()
         CBFFM(SphereBarrier([0.0, 0.0], 1.0), KIN, alpha=True)
 
 
-@pytest.mark.xfail(strict=True, reason="known defect (issue 14): the filter traps chunks that would have passed")
-def test_filter_does_not_make_chunks_unsafe_that_end_safe_unfiltered():
+@pytest.mark.parametrize("condition", ["continuous", "discrete"])
+@pytest.mark.parametrize("recovery", ["none", "finite_time"])
+def test_filter_does_not_make_chunks_unsafe_that_end_safe_unfiltered(condition, recovery):
     """A drift carries the whole noisy chunk *through* the sphere during denoising and the unfiltered chunks end safe
-    beyond it; filtered from τ_s (inside the sphere, no robot state) some chunks are held back and end unsafe
-    (3/32 with the continuous condition, measured). Strict xfail: this test starts failing once that is fixed."""
+    beyond it. Bug caught: holding a chunk that is inside the sphere at τ_s to a monotone approach pushes it back
+    along ∇h against the drift, and the push outlives the step (3/32 ended unsafe, min h −0.126, before the
+    pass-through gate). The chunk must instead be left to the flow, which carries it out: exactly unfiltered."""
     flow = drift_flow(torch.tensor([3.0, 0.0]))
     bar = SphereBarrier([1.5, 0.0], 0.5)
     free, _ = sample(None, flow, 50)
     assert (bar.value(free, KIN).amin(1) >= 0).all()
-    cb = CBFFM(bar, KIN, alpha=5.0, kappa=100.0, tau_s=0.5, terms=[VelocityBox(-4.0, 4.0, 0.1)])
-    _z, trace = sample(cb, flow, 50)
-    assert (trace.summary["min_h_end"] >= 0).all()
+    cb = CBFFM(bar, KIN, alpha=5.0, kappa=100.0, tau_s=0.5, terms=[VelocityBox(-4.0, 4.0, 0.1)],
+               condition=condition, recovery=recovery)
+    z, trace = sample(cb, flow, 50)
+    assert (trace.summary["h_tau_s"] < 0).sum() > 8  # the trap's precondition: inside the sphere at τ_s
+    assert (bar.value(z, KIN).amin(1) >= 0).all()
+    assert trace.stack("cbf_passing").any()
 
 
 def test_overflowing_kappa_and_sphere_are_refused_by_name():
