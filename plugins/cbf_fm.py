@@ -147,6 +147,18 @@ class CBFFM(SamplerCallback):
         hs, gs = zip(*(bar.evaluate(q, kin) for bar in self.barriers), strict=True)
         return chunk_barrier(torch.stack(hs, -1), torch.stack(gs, -2), self.kappa)
 
+    def _timed_h(self, run: _Run, q: torch.Tensor, kin: Kinematics) -> torch.Tensor:
+        t0 = time.perf_counter()
+        out = self.chunk_h(q, kin)
+        run.kin_s += time.perf_counter() - t0
+        return out
+
+    def _timed_h_and_grad(self, run: _Run, q: torch.Tensor, kin: Kinematics) -> tuple[torch.Tensor, torch.Tensor]:
+        t0 = time.perf_counter()
+        out = self.chunk_h_and_grad(q, kin)
+        run.kin_s += time.perf_counter() - t0
+        return out
+
     # -- hooks --------------------------------------------------------------------------
     def on_sample_start(self, ctx: StepContext) -> None:
         if self.condition == "discrete" and self.alpha * ctx.dtau >= 1.0:
@@ -182,7 +194,8 @@ class CBFFM(SamplerCallback):
             ctx.trace.log("active", torch.zeros_like(run.h_prev, dtype=torch.bool))
             return None
         t0 = time.perf_counter()
-        h, grad = self.chunk_h_and_grad(q, kin)
+        run.kin_s, run.cuts = 0.0, 0
+        h, grad = self._timed_h_and_grad(run, q, kin)
         if run.h_tau_s is None:
             if ctx.step > 0:
                 run.track_decay(h, ctx.dtau)
@@ -206,6 +219,9 @@ class CBFFM(SamplerCallback):
         ctx.trace.log("qp_status", result.status)
         ctx.trace.log("solve_ms", solve_s * 1e3)
         ctx.trace.log("cbf_ms", (time.perf_counter() - t0) * 1e3)
+        ctx.trace.log("kin_ms", run.kin_s * 1e3)  # barrier values and Jacobians (forward kinematics)
+        if self.condition == "discrete":
+            ctx.trace.log("cbf_cuts", run.cuts)
         if residual is not None:
             ctx.trace.log("cbf_residual", residual)
             run.unmet += (residual > 0).long()
@@ -231,7 +247,7 @@ class CBFFM(SamplerCallback):
             if bool(outside_box.any()):
                 boxed = self.qp.solve(x1, torch.zeros_like(x1), torch.full_like(h, -1.0), ctx.dtau, start=start).y
                 x1 = torch.where(outside_box[:, None, None], boxed, x1)
-        return inside & (self.chunk_h(x1, kin) >= self.margin)
+        return inside & (self._timed_h(run, x1, kin) >= self.margin)
 
     def _continuous_step(self, run, ctx, q, h, grad, y0, recovering, passing, start):
         """``eq_fm_cbf``: ∂h/∂z·(v + δ) ≥ −α h, one row at the current chunk (none when passing through)."""
@@ -260,7 +276,7 @@ class CBFFM(SamplerCallback):
             # A from-state box keeps the chunk near the robot: the level that holding the state
             # keeps, h(hold), is always reachable, a higher one may not be.
             if run.h_hold is None:
-                run.h_hold = self.chunk_h(start[:, None].expand_as(y0), kin)
+                run.h_hold = self._timed_h(run, start[:, None].expand_as(y0), kin)
             target = torch.minimum(target, run.h_hold)
         # Cuts aim a hair above the target: for a concave h the linearisation over-estimates
         # h, and the small lift absorbs that once the iterates are close.
@@ -273,7 +289,7 @@ class CBFFM(SamplerCallback):
         else:
             free, solve_s = self._solve(run, y0, torch.zeros_like(y0), torch.full_like(h, -1.0), ctx.dtau, start)
             base = free.y
-        y, h_y, g_y = base, *self.chunk_h_and_grad(base, kin)
+        y, h_y, g_y = base, *self._timed_h_and_grad(run, base, kin)
         rows_a, rows_b = [], []
         result = None
         for _ in range(self.sqp_iters):
@@ -289,8 +305,9 @@ class CBFFM(SamplerCallback):
             else:
                 result, dt_solve = self._solve(run, y0, torch.stack(rows_a, 1), torch.stack(rows_b, 1), ctx.dtau, start)
             solve_s += dt_solve
+            run.cuts += 1
             y = result.y
-            h_y, g_y = self.chunk_h_and_grad(y, kin)
+            h_y, g_y = self._timed_h_and_grad(run, y, kin)
         if result is None:  # no cut was needed
             result = free if free is not None else project_halfspace(y0, torch.zeros_like(y0), torch.full_like(h, -1.0))
         if ctx.robot_state is not None and bool((h_y < target).any()):
@@ -316,7 +333,7 @@ class CBFFM(SamplerCallback):
         hold = state[:, None].expand_as(y)
         t = torch.linspace(1.0, 0.0, grid + 1, dtype=y.dtype)
         cand = hold[:, None] + t.view(1, -1, 1, 1) * (y - hold)[:, None]
-        h_cand = self.chunk_h(cand.reshape(B * (grid + 1), *y.shape[1:]), kin).view(B, grid + 1)
+        h_cand = self._timed_h(run, cand.reshape(B * (grid + 1), *y.shape[1:]), kin).view(B, grid + 1)
         need = torch.minimum(target, h_cand[:, -1])
         ok = h_cand >= need[:, None]
         ok[:, -1] = True
@@ -393,6 +410,8 @@ class _Run:
     h_hold: torch.Tensor | None = None  # h of the chunk that holds the robot state
     active_steps: int = 0
     warm: tuple | None = None  # the QP's last active set
+    kin_s: float = 0.0  # this step's time in barrier evaluations
+    cuts: int = 0  # this step's cutting planes (discrete condition)
 
     def __post_init__(self) -> None:
         self.h_prev = self.h_start

@@ -1,5 +1,8 @@
 """``barrierflow bench sampler``: ms per sample of unfiltered vs CBF-FM (closed form, QP) sampling.
 
+Rows on a synthetic 6-D point robot (below), then ``recipe_rows``: the SO-101 and QArm recipes' own
+filter on their real kinematics (see :mod:`barrierflow.bench.recipe_filter`).
+
 H = 50, n = 6, 10 Euler steps, τ_s = 0.5; modes are measured side by side with interleaved
 repeats (after a warm-up), median over repeats; ratios are to ``none`` for the same net and batch.
 """
@@ -29,6 +32,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=1,
                         help="torch and BLAS threads (1: no busy-wait contention on a shared 2-core CPU; 0: leave)")
     parser.add_argument("--vmax", type=float, default=10.0, help="velocity box bound (rad/s) of cbf_qp")
+    parser.add_argument("--device", default="cpu", help="torch device of the nets and chunks: cpu or cuda")
+    parser.add_argument("--recipes", nargs="*", default=["so101_pick_place", "qarm_table_cleanup"],
+                        help="recipes whose real kinematics and safety get rows of their own (none: skip)")
+    parser.add_argument("--recipe-chunks", type=int, default=12, help="risky and calm chunks per recipe")
 
 
 def make_net(name: str) -> torch.nn.Module:
@@ -72,25 +79,27 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
     if args.repeats < 1:
         raise ValueError(f"--repeats={args.repeats}: expected >= 1")
+    device = _device(args.device)
     if args.threads:
         torch.set_num_threads(args.threads)
     rows: list[dict[str, Any]] = []
     net_params: dict[str, int] = {}
     for net_name in args.nets:
-        net = make_net(net_name)
+        net = make_net(net_name).to(device)
         net_params[net_name] = num_params(net)
         samplers = {m: Sampler(net, STEPS, callbacks=make_callbacks(m, args.vmax), chunk_shape=(H, N)) for m in MODES}
         for batch in args.batches:
             gen = torch.Generator().manual_seed(0)
             for _ in range(3):  # warm-up: every code path at batch 1, then at this batch if affordable
                 for m in MODES:
-                    samplers[m].sample(z0=torch.randn(1, H, N, generator=gen))
+                    samplers[m].sample(z0=torch.randn(1, H, N, generator=gen).to(device))
             t0 = time.perf_counter()
-            net(torch.randn(batch, H, N, generator=gen), torch.rand(batch, generator=gen))
+            net(torch.randn(batch, H, N, generator=gen).to(device), torch.rand(batch, generator=gen).to(device))
+            _sync(device)
             if (time.perf_counter() - t0) * STEPS < 2.0:
                 for m in MODES:
                     with contextlib.suppress(ValueError):  # reported by the timed repeats
-                        samplers[m].sample(z0=torch.randn(batch, H, N, generator=gen))
+                        samplers[m].sample(z0=torch.randn(batch, H, N, generator=gen).to(device))
             times: dict[str, list[float]] = {m: [] for m in MODES}
             qp: dict[str, list[float]] = {m: [] for m in MODES}
             errors: dict[str, str] = {}
@@ -100,10 +109,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 for m in order:
                     if m in errors:
                         continue
-                    z0 = torch.randn(batch, H, N, generator=torch.Generator().manual_seed(r))
+                    z0 = torch.randn(batch, H, N, generator=torch.Generator().manual_seed(r)).to(device)
                     t0 = time.perf_counter()
                     try:
                         _, trace = samplers[m].sample(z0=z0)
+                        _sync(device)
                     except ValueError as err:  # reported in the row, the other modes go on
                         errors[m] = f"{type(err).__name__}: {err}"
                         continue
@@ -125,13 +135,37 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 if m in errors:
                     row["error"] = errors[m]
                 rows.append(row)
+    from barrierflow.bench.recipe_filter import run_recipe
+
+    recipe_rows = [row for name in args.recipes for row in run_recipe(name, args.recipe_chunks, STEPS, str(device))]
     return {
         "rows": rows,
+        "recipe_rows": recipe_rows,
         "net_params": net_params,
-        "config": {"H": H, "n": N, "steps": STEPS, "tau_s": TAU_S, "dt": 1.0 / FPS,
+        "config": {"H": H, "n": N, "steps": STEPS, "tau_s": TAU_S, "dt": 1.0 / FPS, "device": str(device),
                    "threads": torch.get_num_threads(),
                    "qp_ms_per_active_step": "mean QP solve ms per CBF-active step, per chunk (batch solve / B)"},
     }
+
+
+def _device(name: str) -> torch.device:
+    """``--device``: cpu, or cuda when this torch build sees a GPU."""
+    try:
+        device = torch.device(name)
+    except RuntimeError as err:
+        raise ValueError(f"--device={name!r}: expected cpu or cuda ({err})") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"--device={name!r}: CUDA is not available here (torch {torch.__version__}, "
+                         f"built with CUDA {torch.version.cuda}); use --device cpu")
+    if device.type not in ("cpu", "cuda"):
+        raise ValueError(f"--device={name!r}: expected cpu or cuda")
+    return device
+
+
+def _sync(device: torch.device) -> None:
+    """Wait for the device's queued work, so that a timing covers it (CUDA runs asynchronously)."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
 
 
 def format_table(result: dict[str, Any]) -> str:
@@ -146,4 +180,14 @@ def format_table(result: dict[str, Any]) -> str:
             continue
         lines.append(f"| {r['net']} ({p:.2f}M) | {r['batch']} | {r['mode']} | {r['ms_per_sample']:.3f} | "
                      f"{r['ratio_to_unfiltered']:.3f} | {qp} |")
+    if result.get("recipe_rows"):
+        lines += ["", "| recipe | chunks | unfiltered ms | added ms p50 | added ms p99 | kinematics / QP / overhead ms "
+                  "| cuts per active step | safe | certified |", "|---|---|---:|---:|---:|---|---|---:|---:|"]
+        for r in result["recipe_rows"]:
+            b = r["breakdown_ms_mean"]
+            cuts = ", ".join(f"{k}: {v}" for k, v in r["cuts_per_active_step"].items())
+            lines.append(f"| {r['recipe']} | {r['chunks']} ({r['n']}) | {r['unfiltered_ms_p50']:.2f} | "
+                         f"{r['added_ms_p50']:.2f} | {r['added_ms_p99']:.2f} | {b['kinematics']:.1f} / {b['qp']:.1f} / "
+                         f"{b['python_and_tensor_overhead'] + b['outside_on_velocity']:.1f} | {cuts} | "
+                         f"{r['safe_fraction']:.2f} | {r['certified_fraction']:.2f} |")
     return "\n".join(lines)

@@ -40,7 +40,13 @@ def gaussian_noise(
 
 
 def check_finite(x: torch.Tensor, name: str) -> None:
-    """Raise a ValueError naming ``name`` when ``x`` holds NaN or inf."""
+    """Raise a ValueError naming ``name`` when ``x`` holds NaN or inf.
+
+    Off the CPU the check is an asynchronous device assertion: no host sync per denoising step.
+    """
+    if x.device.type != "cpu":
+        torch._assert_async(torch.isfinite(x).all(), f"{name}: non-finite values (NaN or inf)")
+        return
     if not bool(torch.isfinite(x).all()):
         bad = int((~torch.isfinite(x)).sum())
         raise ValueError(f"{name}: {bad} non-finite values (NaN or inf) in a tensor of shape {tuple(x.shape)}")

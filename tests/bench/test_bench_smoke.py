@@ -17,7 +17,8 @@ def _json(capsys: pytest.CaptureFixture[str], argv: list[str]) -> dict:
 
 def test_bench_sampler_schema(capsys: pytest.CaptureFixture[str]) -> None:
     """Rows carry the issue-2 keys; mode none has ratio 1.0 and no QP time."""
-    out = _json(capsys, ["bench", "sampler", "--json", "--nets", "tiny", "--batches", "1", "--repeats", "1"])
+    out = _json(capsys, ["bench", "sampler", "--json", "--nets", "tiny", "--batches", "1", "--repeats", "1",
+                         "--recipes", "so101_pick_place", "--recipe-chunks", "2"])
     rows = out["rows"]
     assert {r["mode"] for r in rows} == {"none", "cbf_closed", "cbf_qp"}
     for r in rows:
@@ -28,6 +29,20 @@ def test_bench_sampler_schema(capsys: pytest.CaptureFixture[str]) -> None:
     qp = next(r for r in rows if r["mode"] == "cbf_qp")
     assert qp["ms_per_sample"] > 0 and qp["qp_ms_per_active_step"] > 0
     assert out["net_params"]["tiny"] > 0
+    recipe = {r["chunks"]: r for r in out["recipe_rows"]}
+    assert set(recipe) == {"risky", "calm"} and all(r["recipe"] == "so101_pick_place" for r in recipe.values())
+    risky = recipe["risky"]
+    assert set(risky["breakdown_ms_mean"]) == {"kinematics", "qp", "python_and_tensor_overhead", "outside_on_velocity"}
+    assert risky["breakdown_ms_mean"]["kinematics"] > 0 and sum(risky["cuts_per_active_step"].values()) == 2 * 5
+
+
+def test_bench_sampler_cuda_is_refused_clearly_without_cuda(capsys: pytest.CaptureFixture[str]) -> None:
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("CUDA is available here: the refusal cannot be exercised")
+    assert main(["bench", "sampler", "--json", "--device", "cuda", "--recipes"]) != 0
+    assert "--device='cuda': CUDA is not available" in capsys.readouterr().err
 
 
 def test_bench_safety_schema(capsys: pytest.CaptureFixture[str]) -> None:
