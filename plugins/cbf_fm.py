@@ -59,7 +59,8 @@ class CBFFM(SamplerCallback):
     prediction of the final chunk, z + (1 − τ)v (in the box), is safe — is left to the flow
     (``cbf_passing``): holding it to an approach would push it back along ∇h against the flow
     and end unsafe a chunk the unfiltered flow ends safe. ``summary["cbf_certified"]`` marks the
-    chunks whose last iterate the discrete condition evaluated exactly at h ≥ 0;
+    chunks whose last iterate the discrete condition evaluated exactly at h ≥ 0 at every waypoint
+    (slowed down towards holding a safe robot state where it was not);
     ``cbf_unmet_steps`` counts the steps whose target stayed unmet after the cuts and the brake.
     """
 
@@ -313,7 +314,48 @@ class CBFFM(SamplerCallback):
         if ctx.robot_state is not None and bool((h_y < target).any()):
             y, h_y = self._brake(run, y, h_y, target, ctx.robot_state.to(y), kin)
         run.h_last = h_y
+        if ctx.step == ctx.num_steps - 1:
+            y = self._brake_final(run, y, ctx.robot_state, kin)
         return result, y, torch.relu(target - h_y), solve_s
+
+    def _exact_min(self, run: _Run, q: torch.Tensor, kin: Kinematics) -> torch.Tensor:
+        """The exact minimum over waypoints and barriers (B,): what the executed chunk must keep ≥ 0."""
+        t0 = time.perf_counter()
+        out = self.waypoint_h(q, kin).flatten(1).amin(1)
+        run.kin_s += time.perf_counter() - t0
+        return out
+
+    def _brake_final(self, run: _Run, y: torch.Tensor, state: torch.Tensor | None, kin: Kinematics) -> torch.Tensor:
+        """The returned chunk itself, checked at every waypoint: where it is unsafe although the robot's
+        state is safe (the soft-min target h(hold) is below 0 when the state is closer to the zone than
+        ln(H)/κ), slow it down towards holding the state until every waypoint is safe (holding is)."""
+        run.exact_last = self._exact_min(run, y, kin)
+        if state is None:
+            return y
+        state = state.to(y)
+        bad = (run.exact_last < 0) & (self._exact_min(run, state[:, None], kin) >= 0)
+        if not bool(bad.any()):
+            return y
+        cand, exact, pick = self._slow_down(y, state, lambda c: self._exact_min(run, c, kin),
+                                            lambda v: torch.zeros_like(v[:, 0]))
+        pick = torch.where(bad, pick, torch.zeros_like(pick))
+        run.braked += (pick > 0).long()
+        rows = torch.arange(y.shape[0])
+        run.exact_last = exact[rows, pick]
+        return cand[rows, pick]
+
+    @staticmethod
+    def _slow_down(y, state, value, need, grid: int = 8):
+        """Candidates y(t) = hold + t(y − hold) for t = 1, 1 − 1/grid, …, 0, their values (B, grid + 1) and per
+        sample the index of the largest t whose value meets ``need(values)`` (B,) (t = 0, holding, when none does)."""
+        B = y.shape[0]
+        hold = state[:, None].expand_as(y)
+        t = torch.linspace(1.0, 0.0, grid + 1, dtype=y.dtype)
+        cand = hold[:, None] + t.view(1, -1, 1, 1) * (y - hold)[:, None]
+        values = value(cand.reshape(B * (grid + 1), *y.shape[1:])).view(B, grid + 1)
+        ok = values >= need(values)[:, None]
+        ok[:, -1] = True
+        return cand, values, ok.long().argmax(1)
 
     def _in_box(self, run: _Run, y: torch.Tensor, start: torch.Tensor | None) -> torch.Tensor:
         """Per chunk (B,): whether its finite-difference velocities (from the state when anchored) are in the box."""
@@ -329,19 +371,12 @@ class CBFFM(SamplerCallback):
         state: y(t) = hold + t(y − hold) with the largest t ∈ {0, 1/grid, …, 1} whose exact h meets
         min(target, h(hold)). Holding is in every box that contains 0 and is safe whenever the
         state is, so a chunk from a safe state always ends certified (counted as ``cbf_braked``)."""
-        B = y.shape[0]
-        hold = state[:, None].expand_as(y)
-        t = torch.linspace(1.0, 0.0, grid + 1, dtype=y.dtype)
-        cand = hold[:, None] + t.view(1, -1, 1, 1) * (y - hold)[:, None]
-        h_cand = self._timed_h(run, cand.reshape(B * (grid + 1), *y.shape[1:]), kin).view(B, grid + 1)
-        need = torch.minimum(target, h_cand[:, -1])
-        ok = h_cand >= need[:, None]
-        ok[:, -1] = True
-        pick = ok.long().argmax(1)  # the largest t that meets it (t runs from 1 down to 0)
+        cand, h_cand, pick = self._slow_down(y, state, lambda c: self._timed_h(run, c, kin),
+                                             lambda h_t: torch.minimum(target, h_t[:, -1]), grid)
         unmet = h_y < target
         pick = torch.where(unmet, pick, torch.zeros_like(pick))
         run.braked += (pick > 0).long()
-        rows = torch.arange(B)
+        rows = torch.arange(y.shape[0])
         return cand[rows, pick], h_cand[rows, pick]
 
     def _solve(self, run, y0, a, b, dtau, start):
@@ -379,7 +414,8 @@ class CBFFM(SamplerCallback):
                 "cbf_singular_steps": run.singular,
                 "cbf_braked_steps": run.braked,
                 "cbf_unmet_steps": run.unmet,
-                "cbf_certified": torch.zeros_like(h_end, dtype=torch.bool) if run.h_last is None else run.h_last >= 0,
+                "cbf_certified": torch.zeros_like(h_end, dtype=torch.bool) if run.exact_last is None
+                else run.exact_last >= 0,
                 "cbf_condition": self.condition,
                 "cbf_tau_s_effective": tau_s,
             }
@@ -408,6 +444,7 @@ class _Run:
     unmet: torch.Tensor = None
     h_last: torch.Tensor | None = None  # the discrete condition's exact h of its last iterate
     h_hold: torch.Tensor | None = None  # h of the chunk that holds the robot state
+    exact_last: torch.Tensor | None = None  # exact min over waypoints and barriers of the returned chunk
     active_steps: int = 0
     warm: tuple | None = None  # the QP's last active set
     kin_s: float = 0.0  # this step's time in barrier evaluations

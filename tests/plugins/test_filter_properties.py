@@ -109,3 +109,21 @@ def test_filter_never_ends_unsafe_a_chunk_the_unfiltered_flow_ends_safe(spec):
     assert (h_filtered[h_free >= 0] >= -1e-9).all(), (h_free, h_filtered)
     certified = trace.summary["cbf_certified"]
     assert (h_filtered[certified] >= -1e-9).all(), (certified, h_filtered)
+
+
+def test_state_closer_to_the_zone_than_the_soft_min_gap_still_ends_every_waypoint_safe():
+    """Bug caught: the from-state target is capped at the soft-min h(hold) = h(state) − ln(H)/κ, negative when
+    the state is within ln(H)/κ of the zone; the cuts then met a negative target and returned a chunk whose
+    waypoints crossed the wall although holding the (safe) state was possible (1/12 risky QArm chunks)."""
+    wall = WallBarrier([0.0, -1.0], -1.0)  # h = 1 − y
+    cb = CBFFM(wall, KIN, alpha=5.0, kappa=10.0, tau_s=0.5, condition="discrete", recovery="finite_time",
+               terms=[VelocityBox(-2.0, 2.0, DT, from_state=True)])
+    state = torch.tensor([[0.0, 0.97]], dtype=torch.float64).expand(B, 2).clone()  # h = 0.03 < ln(8)/10 = 0.21
+    target = torch.stack([torch.zeros(H), torch.linspace(1.0, 1.3, H)], -1).double()
+    flow = lambda z, tau, c: (target - z) / (1 - tau.view(-1, 1, 1)).clamp_min(1e-3)  # noqa: E731
+    z0 = torch.randn(B, H, N, dtype=torch.float64, generator=torch.Generator().manual_seed(0)) * 0.1 + state[:, None]
+    unfiltered, _ = Sampler(flow, 10).sample(z0=z0.clone())
+    assert (exact_min_h([wall], unfiltered) < 0).all()
+    z, trace = Sampler(flow, 10, callbacks=[cb]).sample(z0=z0.clone(), robot_state=state)
+    assert (exact_min_h([wall], z) >= 0).all()
+    assert trace.summary["cbf_certified"].all()
