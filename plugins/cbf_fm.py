@@ -242,6 +242,8 @@ class CBFFM(SamplerCallback):
         (issue 14). At the last step x̂₁ is the Euler iterate itself, so the gate is exact there.
         """
         inside = h < 0
+        if self.condition == "discrete" and not bool(inside.any()):
+            return inside  # the discrete condition syncs anyway: spare the prediction's kinematics
         x1 = q + (1.0 - ctx.tau) * dq
         if self.box is not None:
             outside_box = inside & ~self._in_box(run, x1, start)
