@@ -196,7 +196,10 @@ class CBFFM(SamplerCallback):
             return None
         t0 = time.perf_counter()
         run.kin_s, run.cuts = 0.0, 0
-        h, grad = self._timed_h_and_grad(run, q, kin)
+        if self.condition == "continuous":
+            h, grad = self._timed_h_and_grad(run, q, kin)
+        else:  # the discrete condition linearises at the next iterate, not here: no Jacobian needed
+            h, grad = self._timed_h(run, q, kin), None
         if run.h_tau_s is None:
             if ctx.step > 0:
                 run.track_decay(h, ctx.dtau)
@@ -292,13 +295,15 @@ class CBFFM(SamplerCallback):
         else:
             free, solve_s = self._solve(run, y0, torch.zeros_like(y0), torch.full_like(h, -1.0), ctx.dtau, start)
             base = free.y
-        y, h_y, g_y = base, *self._timed_h_and_grad(run, base, kin)
+        y, h_y, g_y = base, self._timed_h(run, base, kin), None  # the Jacobian only once a cut is needed
         rows_a, rows_b = [], []
         result = None
         for _ in range(self.sqp_iters):
             unmet = h_y < target
             if not bool(unmet.any()) or (result is not None and bool((result.status[unmet] == RELAXED).all())):
                 break  # met, or every unmet sample's cut is incompatible with the box: more cuts won't help
+            if g_y is None:
+                h_y, g_y = self._timed_h_and_grad(run, y, kin)
             # Keep every linearisation, so a soft-min that switches waypoints between
             # iterates keeps the earlier ones satisfied.
             rows_a.append(g_y * keep)
