@@ -38,8 +38,17 @@ class Segment:
     tag: str = ""
 
 
+#: peak joint speed of every joint-space move (rad/s): ~115 °/s, what the simulated position
+#: servos follow within a few degrees, so the data pairs each state with a reachable target
+MAX_JOINT_SPEED = 2.0
+#: a minimum-jerk move of length L over T peaks at 1.875 L / T
+_MIN_JERK_PEAK = 1.875
+
+
 class Expert:
     """Base expert: segment execution, IK and the action in the env's units."""
+
+    max_joint_speed = MAX_JOINT_SPEED
 
     def __init__(self, env: ArmEnv) -> None:
         self.env = env
@@ -81,6 +90,10 @@ class Expert:
         self.t = 0.0
         self._seg_start = None
 
+    def joint_move_time(self, q0: np.ndarray, q1: np.ndarray) -> float:
+        """Duration of a minimum-jerk joint move whose fastest joint peaks at ``max_joint_speed``."""
+        return float(_MIN_JERK_PEAK * np.max(np.abs(q1 - q0)) / self.max_joint_speed)
+
     def act(self) -> np.ndarray:
         """The next action (joint targets, env units)."""
         dt = 1.0 / self.env.fps
@@ -90,8 +103,9 @@ class Expert:
             seg = self.plan[0]
             if self._seg_start is None:
                 self._seg_start = (self.pos.copy(), self.yaw, self.q.copy(), self.grip)
-                if seg.kind == "joint":
+                if seg.kind in ("joint", "cart"):
                     self._q_goal, _ = self.ik.solve(self.q, seg.pos, self.axes(seg.yaw), iters=100)
+                    seg.duration = max(seg.duration, self.joint_move_time(self.q, self._q_goal))
             self.t += dt
             s = _min_jerk(self.t / seg.duration)
             p0, y0, q0, g0 = self._seg_start
@@ -153,9 +167,9 @@ class SO101PickPlaceExpert(Expert):
         over_bowl = np.array([bowl[0], bowl[1], self.hover])
         return [
             Segment("grip", 0.2, grip=self.open_grip, tag="open"),
-            Segment(
-                "cart", _move_time(self.pos, above, 0.25, 0.6, 1.6), above, yaw, tag="approach"
-            ),
+            # a joint-space swing out of the folded home pose: the tool's orientation changes by
+            # ~90°, which a Cartesian path would demand of the wrist in its first step
+            Segment("joint", 0.6, above, yaw, tag="approach"),
             Segment("cart", 0.5, np.array([p[0], p[1], p[2] + 0.002]), yaw, tag="descend"),
             Segment("grip", 0.5, grip=self.closed_grip, tag="close"),
             Segment("cart", 0.5, above, yaw, tag="lift"),
@@ -180,6 +194,7 @@ class QArmTableCleanupExpert(Expert):
     hover = 0.15
     open_grip = 0.1
     closed_grip = 0.9
+    max_joint_speed = 3.0  # the QArm's servos follow it within 0.1 rad; slower swings overrun the episode
 
     def axes(self, yaw: float) -> list[tuple[int, np.ndarray, float]]:
         # tool site: z is the forearm/approach axis; cylinders need no heading

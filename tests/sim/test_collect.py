@@ -30,7 +30,7 @@ def _offline(monkeypatch):
 
 def test_collect_and_load_back(tmp_path) -> None:
     out = tmp_path / "ds"
-    recipe = load_recipe("so101_pick_place", SMALL)
+    recipe = load_recipe("so101_pick_place", [*SMALL, "env.cameras=[front]"])  # the recipe itself has none
     res = collect(recipe, out, episodes=2)
     assert res.new_episodes == 2 and not res.interrupted
     ds = _load(out)

@@ -88,20 +88,27 @@ def test_barrier_h_matches_chain_kinematics(task: str) -> None:
 
 @pytest.mark.parametrize(("task", "seeds"), [("so101_pick_place", 4), ("qarm_table_cleanup", 2)])
 def test_expert_succeeds_and_ignores_the_unsafe_region(task: str, seeds: int) -> None:
+    """The expert solves the scene, crosses the unsafe region, and commands joint targets the
+    simulated servos follow: MuJoCo's measured joints stay within 0.15 rad (9°) of the command
+    (a Cartesian start from the folded home pose once put them 65° behind)."""
     env = _make(task)
     expert = make_expert(env)
+    scale = env.unwrapped.robot.arm_scale()
     for seed in range(seeds):
         _, info = env.reset(seed=seed)
         assert info["h_min"] > 0, "episodes must start safe"
         expert.reset()
-        h_min = np.inf
+        h_min, lag = np.inf, 0.0
         for _ in range(env.unwrapped._max_episode_steps):
-            _, _, term, trunc, info = env.step(expert.act())
+            action = expert.act()
+            obs, _, term, trunc, info = env.step(action)
             h_min = min(h_min, info["h_min"])
+            lag = max(lag, float(np.abs(action[:-1] - obs["agent_pos"][:-1]).max() * scale))
             if term or trunc:
                 break
         assert info["is_success"], f"seed {seed}"
         assert h_min < 0, f"seed {seed}: the expert should cross the unsafe region"
+        assert lag < 0.15, f"seed {seed}: measured joints {np.rad2deg(lag):.0f}° behind the command"
 
 
 def test_delayed_scenario_moves_the_target_out() -> None:
