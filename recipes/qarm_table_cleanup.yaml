@@ -7,19 +7,20 @@ env:
   task: qarm_table_cleanup
   fps: 30
   substeps: 16
-  image_size: [96, 96]
-  cameras: [front, wrist]
-  max_episode_steps: 400
+  image_size: [96, 96]  # height, width of every camera
+  cameras: []          # state + object poses only: on this 2-core CPU rendering and PNG writing make
+                       # collection ~2x slower; add [front, wrist] for the image policy
+  max_episode_steps: 500   # the expert needs ~320 steps; the policy gets ~1.5x
 dataset:
   repo_id: barrierflow/qarm_table_cleanup
-  episodes: 50
+  episodes: 40
   seed: 0
   use_videos: false
   image_writer_threads: 4
   environment_state: true
 safety:
   method: cbf_fm
-  alpha: 5.0
+  alpha: 4.0           # discrete condition: alpha·Δτ < 1 with the 5 Euler steps (Δτ = 0.2)
   kappa: 500.0        # h in metres: ln(H)/κ ≈ 5 mm of margin
   tau_s: 0.5
   condition: discrete
@@ -28,21 +29,29 @@ safety:
     - {type: wall, normal: [-1.0, 0.0, 0.0], offset: -0.18, frame: tool}
   terms:               # eq_fm_cbf_const: smooth, speed-limited chunks the arm can track (units of the action)
     - {type: smoothing, weight: 30.0, dt: 0.0333333}   # of the correction: detours ramp up from the state
-    - {type: velocity_box, vmin: [-2.0, -2.0, -2.0, -2.0, -3.0], vmax: [2.0, 2.0, 2.0, 2.0, 3.0], dt: 0.0333333, from_state: true}
+    # arm: the expert data's largest lead over the measured state is 6.5 rad/s (tracked within 0.13 rad); the
+    # gripper moves no frame and closes past a held can, so it gets the full range per step
+    - {type: velocity_box, vmin: [-7.0, -7.0, -7.0, -7.0, -30.0], vmax: [7.0, 7.0, 7.0, 7.0, 30.0], dt: 0.0333333, from_state: true}
+  # Measured (README, Table III): these terms cost success in closed loop; `--set 'safety.terms=[]'` (the
+  # closed form eq_qp_sol) keeps the same safety with more success.
 policy:
   type: native          # or pi0 / pi05 / smolvla (+ pretrained_path, tokenizer_path)
   chunk_size: 10
   n_action_steps: 5     # receding horizon: execute half the chunk, then re-plan from the new observation
-  num_steps: 10
-  d_model: 128
+  num_steps: 5          # Euler steps per chunk (halves eval cost; BC chunks are near-deterministic)
+  d_model: 64
   n_layers: 3
+  max_tokens: 8         # instruction tokens kept: enough to tell the scenarios apart
   image_size: 48        # cameras are resized for the CNN encoder
   use_environment_state: true
   ema_decay: 0.995      # sample with an exponential moving average of the weights
 train:
   dataset: data/qarm_table_cleanup  # barrierflow collect qarm_table_cleanup --out data/qarm_table_cleanup
-  steps: 3000
+  steps: 14000         # 6.5 min at 36 steps/s (OMP_NUM_THREADS=1; ~15 min when the CPU is shared); 6 000 steps
+                       # gave half the success (checkpoints/<name>/README.md)
   batch_size: 32
-  lr: 3.0e-4
-  val_every: 500
-  checkpoint_every: 500
+  lr: 1.0e-3
+  val_fraction: 0.05
+  val_every: 2000
+  val_batches: 4
+  checkpoint_every: 2000

@@ -355,7 +355,7 @@ def test_eval_observation_matches_the_dataset_features():
     declares to LeRobotDataset for training."""
     import torch
 
-    recipe = load_recipe("so101_pick_place", ["env.image_size=[32,32]"])
+    recipe = load_recipe("so101_pick_place", ["env.image_size=[32,32]", "env.cameras=[front, wrist]"])
     env = make_env(recipe)
     obs, info = env.reset(seed=0)
     ours = policy_observation(obs, info["task"])
