@@ -26,11 +26,14 @@ def test_kill_9_of_fit_keeps_the_log_and_resume_continues(faults, tiny_recipe, t
     """Bug caught: ``kill -9`` of fit left a 0-byte log.mcap and ``logs`` crashed on the run
     and on its resumed continuation (defect 6)."""
     run = tmp_path / "run"
+    def reached_step_10() -> bool:  # only the newest 2 checkpoints are kept: step 10 may already be pruned
+        return any(int(p.name[5:]) >= 10 for p in (run / "checkpoints").glob("step_*") if p.name[5:].isdigit())
+
     proc = start_cli(["fit", str(tiny_recipe), "--out", str(run), "--set", "train.steps=100000",
                       "--set", "train.checkpoint_every=5"])
     try:
         deadline = time.monotonic() + 240
-        while not (run / "checkpoints" / "step_000010").is_dir() and proc.is_alive():
+        while not reached_step_10() and proc.is_alive():
             assert time.monotonic() < deadline, "fit did not reach step 10"
             time.sleep(0.02)
         time.sleep(random.Random(7).uniform(0.0, 0.3))
@@ -39,7 +42,7 @@ def test_kill_9_of_fit_keeps_the_log_and_resume_continues(faults, tiny_recipe, t
     finally:
         if proc.is_alive():
             proc.kill()
-    assert (run / "checkpoints" / "step_000010").is_dir(), f"child exit code {proc.exitcode}"
+    assert reached_step_10(), f"child exit code {proc.exitcode}"
     newest = max(int(p.name[5:]) for p in (run / "checkpoints").glob("step_*"))
     messages, complete = read_log(run / "log.mcap")
     steps = {m["step"] for topic, _, m in messages if topic == "/train"}
