@@ -29,11 +29,13 @@ safety:
     - {type: wall, normal: [-1.0, 0.0, 0.0], offset: -0.18, frame: tool}
   terms:               # eq_fm_cbf_const: smooth, speed-limited chunks the arm can track (units of the action)
     - {type: smoothing, weight: 30.0, dt: 0.0333333}   # of the correction: detours ramp up from the state
+    # optional from-state speed limit (tested in tests/plugins/test_recipe_safety.py); measured in closed loop
+    # it costs success (the arm reaches the object late and the policy closes on time, not on contact):
     # arm: the expert data's largest lead over the measured state is 6.5 rad/s (tracked within 0.13 rad); the
     # gripper moves no frame and closes past a held can, so it gets the full range per step
-    - {type: velocity_box, vmin: [-7.0, -7.0, -7.0, -7.0, -30.0], vmax: [7.0, 7.0, 7.0, 7.0, 30.0], dt: 0.0333333, from_state: true}
-  # Measured (README, Table III): these terms cost success in closed loop; `--set 'safety.terms=[]'` (the
-  # closed form eq_qp_sol) keeps the same safety with more success.
+    #   - {type: velocity_box, vmin: [-7.0, -7.0, -7.0, -7.0, -30.0], vmax: [7.0, 7.0, 7.0, 7.0, 30.0], dt: 0.0333333, from_state: true}
+  # Measured (README, Table III): CBF-FM with the correction smoothing keeps the unfiltered success; adding
+  # the from-state box above costs most of it.
 policy:
   type: native          # or pi0 / pi05 / smolvla (+ pretrained_path, tokenizer_path)
   chunk_size: 10

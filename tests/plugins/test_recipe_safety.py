@@ -90,9 +90,14 @@ def test_inflate_enlarges_the_filter_barriers_only():
     assert cfg.barriers[0]["radius"] == 0.1  # the recipe (and the simulator's measurement) keep the truth
 
 
-def test_so101_recipe_certifies_risky_chunks_with_its_box():
+# the optional from-state speed limit in the recipe's comment (degrees/s, gripper unbounded)
+SO101_BOX = {"type": "velocity_box", "vmin": [-250.0] * 5 + [-3000.0], "vmax": [250.0] * 5 + [3000.0],
+             "dt": 0.0333333, "from_state": True}
+
+
+def test_so101_recipe_certifies_risky_chunks_with_a_from_state_box():
     """Expert-like chunks from a safe state into the zone, a concentrated flow, the recipe's whole
-    safety (discrete, correction smoothing, from-state velocity box, inflate): every chunk ends
+    safety plus its optional from-state velocity box (discrete, correction smoothing, inflate): every chunk ends
     certified, checked with MuJoCo's site positions, and within the box. Before unit-free rows,
     every cut was flagged relaxed (h in m², joints in degrees) and 6 of 6 chunks ended unsafe."""
     recipe = load_recipe("so101_pick_place")
@@ -109,7 +114,8 @@ def test_so101_recipe_certifies_risky_chunks_with_its_box():
     cand = (torch.rand(20000, 1, 6, generator=gen, dtype=torch.float64) - 0.5) * 180
     dist = (kin.position(cand)[:, 0] - centre).norm(dim=-1)
     H = recipe.policy.chunk_size
-    box = next(t for t in recipe.safety.terms if t["type"] == "velocity_box")
+    box = SO101_BOX
+    safety = dataclasses.replace(recipe.safety, terms=[*recipe.safety.terms, box])
     vmax = torch.tensor(box["vmax"], dtype=torch.float64) * box["dt"]
     for ii in (dist < 0.6 * radius).nonzero()[:, 0][:4]:
         inside = cand[ii, 0]
@@ -121,7 +127,7 @@ def test_so101_recipe_certifies_risky_chunks_with_its_box():
             return (target - z) / (1 - tau.view(-1, 1, 1)).clamp_min(1e-3)
 
         z0 = start + torch.randn(1, H, 6, generator=gen, dtype=torch.float64) * 5.0
-        chunk, trace = Sampler(flow, recipe.policy.num_steps, callbacks=[recipe.safety.build(kin)]).sample(
+        chunk, trace = Sampler(flow, recipe.policy.num_steps, callbacks=[safety.build(kin)]).sample(
             z0=z0, robot_state=start[None].clone())
         assert mujoco_dist(target[-1].numpy()) < radius  # unfiltered, the chunk ends in the zone
         assert float(trace.summary["min_h_end"]) >= 0
