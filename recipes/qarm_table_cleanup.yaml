@@ -13,7 +13,7 @@ env:
   max_episode_steps: 500   # the expert needs ~320 steps; the policy gets ~1.5x
 dataset:
   repo_id: barrierflow/qarm_table_cleanup
-  episodes: 40
+  episodes: 250
   seed: 0
   use_videos: false
   image_writer_threads: 4
@@ -49,8 +49,8 @@ policy:
   ema_decay: 0.995      # sample with an exponential moving average of the weights
 train:
   dataset: data/qarm_table_cleanup  # barrierflow collect qarm_table_cleanup --out data/qarm_table_cleanup
-  steps: 14000         # 6.5 min at 36 steps/s (OMP_NUM_THREADS=1; ~15 min when the CPU is shared); 6 000 steps
-                       # gave half the success (checkpoints/<name>/README.md)
+  steps: 36000         # 9–11 min at 55–65 steps/s (OMP_NUM_THREADS=1, quiet CPU); success by data and steps:
+                       # checkpoints/<name>/README.md
   batch_size: 32
   lr: 1.0e-3
   val_fraction: 0.05

@@ -16,7 +16,7 @@ env:
   move_delay_s: 0.8
 dataset:
   repo_id: barrierflow/so101_pick_place
-  episodes: 124
+  episodes: 300
   seed: 0
   use_videos: false
   image_writer_threads: 4
@@ -53,8 +53,8 @@ policy:
   ema_decay: 0.995      # sample with an exponential moving average of the weights
 train:
   dataset: data/so101_pick_place  # barrierflow collect so101_pick_place --out data/so101_pick_place
-  steps: 14000         # 6.5 min at 36 steps/s (OMP_NUM_THREADS=1; ~15 min when the CPU is shared); 6 000 steps
-                       # gave half the success (checkpoints/<name>/README.md)
+  steps: 36000         # 9–11 min at 55–65 steps/s (OMP_NUM_THREADS=1, quiet CPU); success by data and steps:
+                       # checkpoints/<name>/README.md
   batch_size: 32
   lr: 1.0e-3
   val_fraction: 0.05
