@@ -12,7 +12,7 @@ import pyarrow.parquet as pq
 import pytest
 from faultlib import start_cli, tree_digest
 
-import barrierflow.sim.experts  # noqa: F401
+import barrierflow.sim.experts
 from barrierflow.cli.common import first_ctrl_c_stops
 from barrierflow.config import load_recipe
 from barrierflow.sim import collect as collect_mod
@@ -186,22 +186,31 @@ def test_resume_with_another_recipe_refused_before_any_rollout(faults, committed
                   detail=f"seed {last_seed}, expected from {next_seed}")
 
 
-def test_ctrl_c_mid_episode_and_a_second_ctrl_c(faults, tmp_path):
+def test_ctrl_c_mid_episode_and_a_second_ctrl_c(faults, tmp_path, monkeypatch):
     """Bug caught (issue 14, untested): a Ctrl-C inside a rollout must drop only that episode
     and not consume its seed; a second Ctrl-C (KeyboardInterrupt) must not lose the episodes
     already committed."""
     import signal
-    import threading
 
     out = tmp_path / "ds"
     recipe = load_recipe("so101_pick_place", FAST)
+    expert_act = barrierflow.sim.experts.Expert.act
+    calls = {"armed": False, "n": 0}
+
+    def act_then_ctrl_c(self):  # the SIGINT arrives at the 5th control step of the second rollout
+        if calls["armed"]:
+            calls["n"] += 1
+            if calls["n"] == 5:
+                signal.raise_signal(signal.SIGINT)
+        return expert_act(self)
 
     def ctrl_c_during_next_rollout(progress) -> None:
-        if progress.episodes == 1:
-            threading.Timer(0.15, signal.raise_signal, (signal.SIGINT,)).start()
+        calls["armed"] = progress.episodes == 1
 
+    monkeypatch.setattr(barrierflow.sim.experts.Expert, "act", act_then_ctrl_c)
     with first_ctrl_c_stops() as stop:  # the handler `barrierflow collect` installs
         res = collect(recipe, out, episodes=3, stop=stop, on_episode=ctrl_c_during_next_rollout)
+    monkeypatch.setattr(barrierflow.sim.experts.Expert, "act", expert_act)
     seed = json.loads((out / PROGRESS_FILE).read_text())["next_seed"]
     faults.record("Ctrl-C mid-rollout: the finished episode stays, the interrupted one is dropped",
                   res.interrupted and _load(out).num_episodes == 1 and seed == res.per_episode[0]["seed"] + 1,
