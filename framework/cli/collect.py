@@ -63,6 +63,7 @@ def run(args: argparse.Namespace) -> int:
             f"{summary['frames']} frames) in {summary['root']}; expert success "
             f"{summary['expert_success_rate']:.0%}, episodes violating a barrier "
             f"{summary['violation_rate']:.0%}, {summary['episodes_per_s']:.2f} episodes/s"
+            + (f"; {summary['filtered_episodes']} executed through the safety filter" if result.filtered else "")
         )
     if result.interrupted:
         print(f"interrupted: {result.episodes} episodes saved; continue with --resume")

@@ -85,12 +85,23 @@ class DatasetConfig:
     use_videos: bool = False  # False: PNG image features; True: MP4 (needs an encoder)
     image_writer_threads: int = 4
     environment_state: bool = True  # write observation.environment_state (object poses)
+    # States a deployed policy visits, with the expert's labels (the recorded action is always the
+    # expert's own command; only what the arm executes changes, see barrierflow.sim.perturb):
+    filtered_fraction: float = 0.0  # share of episodes executed through the recipe's E2E-CBF filter
+    action_noise: float = 0.0  # DART: std of a slowly varying offset on the executed arm joints (action units)
+    action_noise_tau: float = 0.3  # seconds: the offset's correlation time
 
     def validate(self) -> None:
-        """A ``user/name`` repo id (when given) and a positive episode count."""
+        """A ``user/name`` repo id (when given), a positive episode count, perturbations in range."""
         if self.repo_id and self.repo_id.count("/") != 1:
             raise ConfigError(f"dataset.repo_id={self.repo_id!r}: expected 'user/name'")
         if self.episodes <= 0:
             raise ConfigError(f"dataset.episodes={self.episodes}: must be > 0")
         if self.image_writer_threads < 0:
             raise ConfigError(f"dataset.image_writer_threads={self.image_writer_threads}: >= 0")
+        if not 0.0 <= self.filtered_fraction <= 1.0:
+            raise ConfigError(f"dataset.filtered_fraction={self.filtered_fraction}: expected a share in [0, 1]")
+        if self.action_noise < 0.0:
+            raise ConfigError(f"dataset.action_noise={self.action_noise}: expected a std >= 0 (action units)")
+        if self.action_noise_tau <= 0.0:
+            raise ConfigError(f"dataset.action_noise_tau={self.action_noise_tau}: expected seconds > 0")

@@ -76,22 +76,9 @@ class CameraRenderer:
 def arm_kinematics(recipe: Recipe) -> Any:
     """The filter's kinematics of ``env.robot``, with the tool frame first and every frame a
     barrier names; a frame the robot lacks fails naming the barrier."""
-    from barrierflow.sim.robots import get_robot
+    from barrierflow.sim.robots import filter_kinematics
 
-    robot = get_robot(recipe.env.robot)
-    frames = [robot.tool_site]
-    for i, spec in enumerate(recipe.safety.barriers):
-        frame = spec.get("frame")
-        if frame is None or frame in frames:
-            continue
-        try:
-            robot.kinematics(frame)
-        except ValueError as err:
-            raise ValueError(
-                f"safety.barriers[{i}].frame={frame!r}: robot {robot.name!r} has no such frame ({err})"
-            ) from err
-        frames.append(frame)
-    return robot.kinematics(frames)
+    return filter_kinematics(recipe.env.robot, list(recipe.safety.barriers))
 
 
 def arm_world(recipe: Recipe) -> World:

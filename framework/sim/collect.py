@@ -32,6 +32,7 @@ from barrierflow.config.recipe import Recipe
 from barrierflow.sim import commit
 from barrierflow.sim.episode import EpisodeSafety
 from barrierflow.sim.gl import check_renderer, default_backend
+from barrierflow.sim.perturb import Execution, Perturbation
 from barrierflow.training.checkpoint import check_writable
 from barrierflow.training.lerobot_data import check_dataset
 
@@ -54,6 +55,7 @@ class CollectResult:
     interrupted: bool = False
     per_episode: list[dict[str, Any]] = field(default_factory=list)
     repaired: list[str] = field(default_factory=list)  # what resuming rolled back (an interrupted save)
+    filtered: int = 0  # new episodes the safety filter executed (dataset.filtered_fraction)
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready summary."""
@@ -66,6 +68,7 @@ class CollectResult:
             "expert_success_rate": self.successes / max(self.attempts, 1),
             "violation_rate": self.violating / max(self.new_episodes, 1),
             "episodes_per_s": self.new_episodes / max(self.seconds, 1e-9),
+            "filtered_episodes": self.filtered,
             "interrupted": self.interrupted,
         }
 
@@ -142,15 +145,20 @@ def prepare_out(out: Path, overwrite: bool, resume: bool) -> bool:
 
 
 def run_episode(
-    env: Any, expert: Any, seed: int, keep_frames: bool = True
+    env: Any, expert: Any, seed: int, keep_frames: bool = True, execution: Execution | None = None
 ) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """One expert rollout (the one expert-episode loop: collection and ``bench sim``).
 
+    Args:
+        execution: what the arm executes in place of the expert's command (None: the command);
+            the recorded action is always the expert's (:mod:`barrierflow.sim.perturb`).
+
     Returns:
-        The frames (obs before the action, the action; empty unless ``keep_frames``) and a
-        summary: seed, success, frames, h_min (the episode's minimum barrier value), task, scenario.
+        The frames (obs before the action, the expert's action; empty unless ``keep_frames``) and a
+        summary: seed, success, frames, h_min (the episode's minimum barrier value), task, scenario,
+        filtered (whether the safety filter executed the commands).
     """
-    frames, summary = run_episode_interruptible(env, expert, seed, threading.Event(), keep_frames)
+    frames, summary = run_episode_interruptible(env, expert, seed, threading.Event(), keep_frames, execution)
     assert frames is not None
     return frames, summary
 
@@ -231,12 +239,14 @@ def collect(
     done = int(ds.meta.total_episodes)
     next_seed = int(state.get("next_seed", dcfg.seed + done))
     expert = make_expert(env)
+    perturbation = Perturbation(recipe)
     result = CollectResult(out, done, 0, 0, 0, 0, 0, 0.0, repaired=list(repaired))
     t0 = time.perf_counter()
     try:
         while result.episodes < n_target and not stop.is_set():
             seed = next_seed
-            frames, summary = run_episode_interruptible(env, expert, seed, stop)
+            execution = perturbation.for_episode(seed)
+            frames, summary = run_episode_interruptible(env, expert, seed, stop, execution=execution)
             if frames is None:
                 break
             next_seed += 1
@@ -254,6 +264,7 @@ def collect(
             result.new_episodes += 1
             result.frames += summary["frames"]
             result.violating += summary["h_min"] < 0
+            result.filtered += summary["filtered"]
             result.per_episode.append(summary)
             if on_episode is not None:
                 on_episode(result)
@@ -324,7 +335,12 @@ def check_resumable(
 
 
 def run_episode_interruptible(
-    env: Any, expert: Any, seed: int, stop: threading.Event, keep_frames: bool = True
+    env: Any,
+    expert: Any,
+    seed: int,
+    stop: threading.Event,
+    keep_frames: bool = True,
+    execution: Execution | None = None,
 ) -> tuple[list[dict[str, Any]] | None, dict[str, Any]]:
     """:func:`run_episode` that gives up (returns ``None`` frames) once ``stop`` is set."""
     tracked = EpisodeSafety(env)
@@ -337,7 +353,8 @@ def run_episode_interruptible(
         action = expert.act()
         if keep_frames:
             frames.append({"obs": obs, "action": action})
-        obs, _, terminated, truncated, info = tracked.step(action)
+        executed = action if execution is None else execution(action, obs["agent_pos"])
+        obs, _, terminated, truncated, info = tracked.step(executed)
         if terminated or truncated:
             break
     outcome = info["episode_safety"]
@@ -348,4 +365,5 @@ def run_episode_interruptible(
         "h_min": outcome["min_h"],
         "task": env.unwrapped.task,
         "scenario": getattr(env.unwrapped, "scenario", None),
+        "filtered": execution is not None and execution.filtered,
     }

@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -97,6 +98,25 @@ QARM = RobotSpec(
 )
 
 ROBOTS: dict[str, RobotSpec] = {"so101": SO101, "qarm": QARM}
+
+
+def filter_kinematics(robot_name: str, barriers: list[dict[str, Any]]) -> Any:
+    """The safety filter's kinematics of a robot: the tool frame first, then every frame a barrier
+    names; a frame the robot lacks fails naming the barrier (``safety.barriers[i].frame``)."""
+    robot = get_robot(robot_name)
+    frames = [robot.tool_site]
+    for i, spec in enumerate(barriers):
+        frame = spec.get("frame")
+        if frame is None or frame in frames:
+            continue
+        try:
+            robot.kinematics(frame)
+        except ValueError as err:
+            raise ValueError(
+                f"safety.barriers[{i}].frame={frame!r}: robot {robot.name!r} has no such frame ({err})"
+            ) from err
+        frames.append(frame)
+    return robot.kinematics(frames)
 
 
 def get_robot(name: str) -> RobotSpec:
