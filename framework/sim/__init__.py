@@ -23,8 +23,20 @@ _ENTRY_POINTS = {
     "qarm_table_cleanup": "barrierflow.sim.envs.qarm_table_cleanup:QArmTableCleanupEnv",
 }
 
+#: episode length of each scene when ``gym.make`` is not given ``max_episode_steps``
+DEFAULT_EPISODE_STEPS = {"so101_pick_place": 360, "qarm_table_cleanup": 400}
+#: the scene's own step limit under gymnasium: off, gymnasium's TimeLimit wrapper owns truncation (``gym.make``
+#: consumes ``max_episode_steps`` itself, so a limit above the constructor's default never reached the scene)
+_NO_LIMIT = 2**31 - 1
+
 for _task, _env_id in ENV_IDS.items():
     if _env_id not in gym.registry:
-        gym.register(id=_env_id, entry_point=_ENTRY_POINTS[_task], disable_env_checker=True)
+        gym.register(
+            id=_env_id,
+            entry_point=_ENTRY_POINTS[_task],
+            max_episode_steps=DEFAULT_EPISODE_STEPS[_task],
+            kwargs={"max_episode_steps": _NO_LIMIT},
+            disable_env_checker=True,
+        )
 
 __all__ = ["ENV_IDS"]

@@ -146,3 +146,22 @@ def test_torchrl_wrapper_rollout() -> None:
     assert td["next", "agent_pos"].shape == (3, 5)
     with pytest.raises(ValueError, match="unknown task"):
         make_torchrl_env("nope")
+
+
+@pytest.mark.parametrize(("steps", "expected"), [(None, 400), (450, 450), (30, 30)])
+def test_recipe_episode_length_is_the_episode_length(steps, expected) -> None:
+    """``env.max_episode_steps`` truncates exactly there, also above the scene's default (gymnasium's
+    ``make`` consumes the keyword for its TimeLimit; the scene must not cut the episode earlier)."""
+    from barrierflow.config import load_recipe
+    from barrierflow.sim.collect import make_env
+
+    recipe = load_recipe("qarm_table_cleanup", [f"env.max_episode_steps={steps or 0}"])
+    env = make_env(recipe)
+    obs, _ = env.reset(seed=0)
+    hold = np.asarray(obs["agent_pos"], dtype=np.float64)
+    for step in range(1, 1000):
+        _, _, terminated, truncated, _ = env.step(hold)
+        if terminated or truncated:
+            break
+    env.close()
+    assert truncated and not terminated and step == expected
