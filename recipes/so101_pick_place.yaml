@@ -21,6 +21,9 @@ dataset:
   use_videos: false
   image_writer_threads: 4
   environment_state: true
+  action_noise: 1.5        # DART: the executed arm joints carry a slowly varying offset (degrees, 0.3 s
+                           # correlation); the recorded action stays the expert's. Unfiltered success 62 % vs
+                           # 40 % without (seeds 1000-1049); the expert then succeeds in 67 % of its attempts
 safety:
   method: cbf_fm
   alpha: 4.0           # discrete condition: alpha·Δτ < 1 with the 5 Euler steps (Δτ = 0.2)
