@@ -134,11 +134,19 @@ def _move_time(a: np.ndarray, b: np.ndarray, speed: float, lo: float, hi: float)
 
 
 class SO101PickPlaceExpert(Expert):
-    """Top-down grasp of the target cube, straight carry to the bowl, release."""
+    """Top-down grasp of the target cube, straight carry to the bowl, release; a grasp that did not
+    take the cube (it is not at the tool when the carry starts) is retried from the cube's new pose,
+    as a teleoperator would, so data collected under perturbation shows how to recover."""
 
     hover = 0.07
     open_grip = 60.0
     closed_grip = 0.0
+    max_regrasps = 2
+    held_distance = 0.03  # metres between the tool point and a held cube's centre, at most
+
+    def reset(self) -> None:
+        self.regrasps = 0
+        super().reset()
 
     def axes(self, yaw: float) -> list[tuple[int, np.ndarray, float]]:
         # gripperframe: x is the approach direction, z the jaw-closing direction
@@ -182,9 +190,16 @@ class SO101PickPlaceExpert(Expert):
         ]
 
     def needs_replan(self) -> bool:
-        if not self.plan or self.plan[0].tag not in ("open", "approach", "descend"):
+        if not self.plan:
             return False
         now = self.env.free_pose(self.env.target)[:3]
+        tag = self.plan[0].tag
+        if tag == "carry" and self._seg_start is None and self.regrasps < self.max_regrasps:
+            missed = np.linalg.norm(now - self.env.tool_position()) > self.held_distance
+            self.regrasps += bool(missed)
+            return bool(missed)
+        if tag not in ("open", "approach", "descend"):
+            return False
         return bool(np.linalg.norm(now[:2] - self.planned_target[:2]) > 0.01)
 
 

@@ -165,3 +165,32 @@ def test_recipe_episode_length_is_the_episode_length(steps, expected) -> None:
             break
     env.close()
     assert truncated and not terminated and step == expected
+
+
+@pytest.mark.parametrize("regrasps", [0, 2])
+def test_so101_expert_retries_a_grasp_that_missed(regrasps) -> None:
+    """The cube is moved 4 cm while the gripper closes: the expert notices at the start of the carry
+    (the cube is not at the tool), opens, goes to the cube's new pose and still succeeds; an expert
+    that does not retry (``max_regrasps = 0``) carries nothing and fails."""
+    from barrierflow.config import load_recipe
+    from barrierflow.sim.collect import make_env
+
+    env = make_env(load_recipe("so101_pick_place", ["env.scenarios=[distractor]"]))
+    base = env.unwrapped
+    expert = make_expert(env)
+    expert.max_regrasps = regrasps
+    env.reset(seed=5)
+    expert.reset()
+    moved = False
+    for _ in range(1000):  # the recipe's TimeLimit (360 steps) ends it
+        if not moved and expert.plan and expert.plan[0].tag == "close":
+            pose = base.free_pose(base.target)
+            base.set_free_pose(base.target, pose[:3] + np.array([0.0, 0.04, 0.0]))
+            moved = True
+        _, _, terminated, truncated, info = env.step(expert.act())
+        if terminated or truncated:
+            break
+    env.close()
+    assert moved
+    assert info["is_success"] is bool(regrasps)
+    assert expert.regrasps == min(regrasps, 1)
