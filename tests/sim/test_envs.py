@@ -159,12 +159,12 @@ def test_recipe_episode_length_is_the_episode_length(steps, expected) -> None:
     env = make_env(recipe)
     obs, _ = env.reset(seed=0)
     hold = np.asarray(obs["agent_pos"], dtype=np.float64)
-    for step in range(1, 1000):
+    steps, terminated, truncated = 0, False, False
+    while not (terminated or truncated) and steps < 1000:
         _, _, terminated, truncated, _ = env.step(hold)
-        if terminated or truncated:
-            break
+        steps += 1
     env.close()
-    assert truncated and not terminated and step == expected
+    assert truncated and not terminated and steps == expected
 
 
 @pytest.mark.parametrize("regrasps", [0, 2])
