@@ -87,7 +87,8 @@ class DatasetConfig:
     environment_state: bool = True  # write observation.environment_state (object poses)
     # States a deployed policy visits, with the expert's labels (the recorded action is always the
     # expert's own command; only what the arm executes changes, see barrierflow.sim.perturb):
-    filtered_fraction: float = 0.0  # share of episodes executed through the recipe's E2E-CBF filter
+    filtered_fraction: float = 0.0  # share of episodes whose commands a safety filter executes
+    filter: str = "e2e_cbf"  # which: e2e_cbf (each command) or cbf_fm (the expert's upcoming chunk)
     action_noise: float = 0.0  # DART: std of a slowly varying offset on the executed arm joints (action units)
     action_noise_tau: float = 0.3  # seconds: the offset's correlation time
 
@@ -101,6 +102,8 @@ class DatasetConfig:
             raise ConfigError(f"dataset.image_writer_threads={self.image_writer_threads}: >= 0")
         if not 0.0 <= self.filtered_fraction <= 1.0:
             raise ConfigError(f"dataset.filtered_fraction={self.filtered_fraction}: expected a share in [0, 1]")
+        if self.filter not in ("e2e_cbf", "cbf_fm"):
+            raise ConfigError(f"dataset.filter={self.filter!r}: expected 'e2e_cbf' or 'cbf_fm'")
         if self.action_noise < 0.0:
             raise ConfigError(f"dataset.action_noise={self.action_noise}: expected a std >= 0 (action units)")
         if self.action_noise_tau <= 0.0:

@@ -245,7 +245,7 @@ def collect(
     try:
         while result.episodes < n_target and not stop.is_set():
             seed = next_seed
-            execution = perturbation.for_episode(seed)
+            execution = perturbation.for_episode(seed, expert)
             frames, summary = run_episode_interruptible(env, expert, seed, stop, execution=execution)
             if frames is None:
                 break

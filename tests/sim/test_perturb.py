@@ -28,16 +28,21 @@ def _expert_run(recipe, seed, execution=None):
     return frames, summary
 
 
-def test_filtered_episode_keeps_the_expert_labels_and_executes_safely() -> None:
-    """QArm's expert swings across the wall; executed through the E2E-CBF filter the same episode
-    stays behind it (MuJoCo's own h), succeeds, and records exactly the clean run's commands (the
-    QArm expert's plan does not depend on the measured state)."""
-    recipe = load_recipe("qarm_table_cleanup", ["dataset.filtered_fraction=1.0"])
+@pytest.mark.parametrize("kind", ["e2e_cbf", "cbf_fm"])
+def test_filtered_episode_keeps_the_expert_labels_and_executes_safely(kind) -> None:
+    """QArm's expert swings across the wall; executed through the E2E-CBF filter (each command) or
+    the recipe's CBF-FM (on the expert's upcoming chunk, receding horizon) the same episode stays
+    behind it (MuJoCo's own h), succeeds, and records exactly the clean run's commands (the QArm
+    expert's plan does not depend on the measured state)."""
+    recipe = load_recipe("qarm_table_cleanup", ["dataset.filtered_fraction=1.0", f"dataset.filter={kind}"])
     seed = 3
     clean, clean_summary = _expert_run(recipe, seed)
-    execution = Perturbation(recipe).for_episode(seed)
+    env = make_env(recipe)
+    expert = make_expert(env)
+    execution = Perturbation(recipe).for_episode(seed, expert)
     assert execution is not None and execution.filtered
-    filtered, summary = _expert_run(recipe, seed, execution)
+    filtered, summary = run_episode(env, expert, seed, execution=execution)
+    env.close()
     assert clean_summary["h_min"] < 0 < summary["h_min"]
     assert summary["success"] and summary["filtered"] and not clean_summary["filtered"]
     labels = np.stack([f["action"] for f in filtered])
@@ -45,6 +50,22 @@ def test_filtered_episode_keeps_the_expert_labels_and_executes_safely() -> None:
     states = np.stack([f["obs"]["agent_pos"] for f in filtered])
     clean_states = np.stack([f["obs"]["agent_pos"] for f in clean])[: len(states)]
     assert np.abs(states - clean_states).max() > 0.05  # rad: the filter held the arm elsewhere
+
+
+def test_upcoming_commands_do_not_advance_the_expert() -> None:
+    """The chunk the CBF-FM filter plans on is what the expert will command next, step for step."""
+    from barrierflow.sim.perturb import upcoming_commands
+
+    recipe = load_recipe("qarm_table_cleanup")
+    env = make_env(recipe)
+    env.reset(seed=1)
+    expert = make_expert(env)
+    expert.reset()
+    for _ in range(40):  # into the plan: segment boundaries lie ahead
+        expert.act()
+    ahead = upcoming_commands(expert, 25)
+    np.testing.assert_array_equal(ahead, np.stack([expert.act() for _ in range(25)]).astype(np.float64))
+    env.close()
 
 
 def test_which_episodes_are_filtered_is_a_function_of_the_seed() -> None:
@@ -95,6 +116,7 @@ def test_collect_writes_expert_labels_from_filtered_states(tmp_path) -> None:
         ("dataset.filtered_fraction=1.5", "dataset.filtered_fraction"),
         ("dataset.action_noise=-1", "dataset.action_noise"),
         ("dataset.action_noise_tau=0", "dataset.action_noise_tau"),
+        ("dataset.filter=qp", "dataset.filter"),
     ],
 )
 def test_bad_perturbation_settings_are_named(override, name) -> None:
