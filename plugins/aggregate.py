@@ -15,10 +15,14 @@ def chunk_barrier(h: torch.Tensor, grad: torch.Tensor, kappa: float) -> tuple[to
     """
     if kappa <= 0:
         raise ValueError(f"kappa={kappa!r}: must be > 0")
-    flat = h.flatten(1)
-    h_chunk = -torch.logsumexp(-kappa * flat, dim=1) / kappa
-    weights = torch.exp(-kappa * (h - h_chunk.view(-1, *([1] * (h.dim() - 1)))))
-    return h_chunk, (weights.unsqueeze(-1) * grad).sum(dim=2)
+    scaled = -kappa * h.flatten(1)
+    h_chunk = -torch.logsumexp(scaled, dim=1) / kappa
+    weights = torch.softmax(scaled, dim=1)  # exp(−κ(h_ij − h(z))), in one pass
+    B, H, m = h.shape
+    # Σ_j λ_ij ∇h_ij as one batched (1 × m)(m × n) product per waypoint: a broadcast product summed
+    # over the barriers costs several times more on these small chunks.
+    out = torch.bmm(weights.view(B * H, 1, m), grad.reshape(B * H, m, grad.shape[-1]))
+    return h_chunk, out.view(B, H, -1)
 
 
 def chunk_barrier_value(h: torch.Tensor, kappa: float) -> torch.Tensor:

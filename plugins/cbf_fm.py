@@ -286,19 +286,21 @@ class CBFFM(SamplerCallback):
             target = torch.minimum(target, run.h_hold)
         # Cuts aim a hair above the target: for a concave h the linearisation over-estimates
         # h, and the small lift absorbs that once the iterates are close.
-        lift = 1e-7 * (1 + torch.where(passing, 0.0, target).abs())
-        keep = (~passing)[:, None, None]
-        solve_s = 0.0
+        lifted = target + 1e-7 * (1 + torch.where(passing, 0.0, target).abs())
+        keep = (~passing)[:, None, None] if bool(passing.any()) else None  # None: every sample gets its rows
+        t0 = time.perf_counter()
+        # Rows only grow within the step: the QP keeps each row's share of the solve (CutRows).
+        cuts = (self.qp or self._cut_qp).rows(y0, ctx.dtau, start=start, warm_start=run.warm)
         free = None
         if (self.smoothing is None or self.smoothing.of == "correction") and bool(self._in_box(run, y0, start).all()):
             base = y0  # the terms-only QP's solution is y0 itself: no solve
         else:
-            free, solve_s = self._solve(run, y0, torch.zeros_like(y0), torch.full_like(h, -1.0), ctx.dtau, start)
-            base = free.y
+            free = cuts.terms_only()
+            run.warm, base = cuts.warm, free.y
+        solve_s = time.perf_counter() - t0
         y, h_y, g_y = base, self._timed_h(run, base, kin), None  # the Jacobian only once a cut is needed
-        rows_a, rows_b = [], []
         result = None
-        for _ in range(self.sqp_iters):
+        for cut in range(self.sqp_iters):
             unmet = h_y < target
             if not bool(unmet.any()) or (result is not None and bool((result.status[unmet] == RELAXED).all())):
                 break  # met, or every unmet sample's cut is incompatible with the box: more cuts won't help
@@ -306,16 +308,23 @@ class CBFFM(SamplerCallback):
                 h_y, g_y = self._timed_h_and_grad(run, y, kin)
             # Keep every linearisation, so a soft-min that switches waypoints between
             # iterates keeps the earlier ones satisfied.
-            rows_a.append(g_y * keep)
-            rows_b.append(torch.where(passing, -1.0, target + lift - h_y + (g_y * y).flatten(1).sum(1)))
-            if len(rows_a) == 1:
-                result, dt_solve = self._solve(run, y0, rows_a[0], rows_b[0], ctx.dtau, start)
+            a, b = g_y, lifted - h_y + (g_y * y).flatten(1).sum(1)
+            if keep is not None:  # the row 0 ≥ −1 (always met) for the samples passing through
+                a, b = a * keep, torch.where(passing, -1.0, b)
+            t0 = time.perf_counter()
+            cuts.add(a, b)
+            if self.qp is None and len(cuts) == 1:
+                result = project_halfspace(y0, a, b)  # one row, no terms: the closed form eq_qp_sol
             else:
-                result, dt_solve = self._solve(run, y0, torch.stack(rows_a, 1), torch.stack(rows_b, 1), ctx.dtau, start)
-            solve_s += dt_solve
+                result = cuts.solve()
+                run.warm = cuts.warm
+            solve_s += time.perf_counter() - t0
             run.cuts += 1
             y = result.y
-            h_y, g_y = self._timed_h_and_grad(run, y, kin)
+            if cut + 1 < self.sqp_iters:
+                h_y, g_y = self._timed_h_and_grad(run, y, kin)
+            else:  # the last cut: no linearisation follows, h alone (bit-identical to h_and_grad's)
+                h_y = self._timed_h(run, y, kin)
         if result is None:  # no cut was needed
             result = free if free is not None else project_halfspace(y0, torch.zeros_like(y0), torch.full_like(h, -1.0))
         if ctx.robot_state is not None and bool((h_y < target).any()):

@@ -10,9 +10,17 @@ Writing each joint's trajectory through its start and its
 finite-difference velocities, y_j = o_j + T w_j (w_j = [y_1 or u_0, u_1 … u_{H−1}]),
 the box becomes simple bounds on w and the smoothing a diagonal cost, joints decouple,
 and only the barrier row couples them. We solve the KKT system with a primal-dual
-active-set iteration over the bounds *and* the barrier row: each iteration is one
-batched (B·n) H×H solve with two right-hand sides, after which the barrier multiplier
-μ is a scalar Schur complement. Results agree with a generic QP solver (tests).
+active-set iteration over the bounds *and* the barrier row: each iteration is one banded
+solve of every joint with its active bounds held (:func:`_held_bounds`: in the positions the
+metric is tridiagonal, and held velocities merge waypoints into blocks), with 1 + m right-hand
+sides, after which the barrier multiplier μ is a scalar Schur complement (an m × m dual for m
+rows). Results agree with a generic QP solver (tests).
+
+Without a box the problem is a projection in the metric K = I/Δτ² + 2λDᵀD, tridiagonal per
+joint: y = y_free + Σ_r μ_r K⁻¹a_r with the rows' multipliers from their Schur complement
+S_rq = a_rᵀK⁻¹a_q (``eq_fm_cbf_const``; ``eq_qp_sol`` when λ = 0 and one row). :class:`CutRows`
+solves it with O(H) banded solves, once per row: the cutting planes of a denoising step only add
+rows, so a cut costs one banded solve and an m × m dual instead of a re-solve of every row.
 """
 
 from __future__ import annotations
@@ -22,6 +30,8 @@ from functools import lru_cache
 
 import numpy as np
 import torch
+from scipy.linalg import lapack
+from scipy.optimize import nnls  # at import: a first import inside a solve costs it ~0.2–0.4 s
 
 #: status codes in :class:`QPResult.status`
 OPTIMAL, RELAXED, SINGULAR, MAX_ITER = 0, 1, 2, 3
@@ -129,6 +139,14 @@ class ChunkQP:
         """
         B, H, n = y0.shape
         single = a.dim() == 3
+        if self.vmin is None:  # no box: a projection with banded solves (CutRows)
+            cuts = self.rows(y0, dtau, warm_start=warm_start)
+            for a_r, b_r in zip([a] if single else a.unbind(1), b.reshape(B, -1).unbind(1), strict=True):
+                cuts.add(a_r, b_r)
+            result = cuts.solve()
+            if not single:
+                result.mu = result.mu.reshape(B, -1)
+            return result
         a4 = _np(a)[:, None] if single else _np(a)
         bb = _np(b).reshape(B, -1)
         m = a4.shape[1]
@@ -150,64 +168,64 @@ class ChunkQP:
                 c[..., 0] += 2.0 * self.smoothing * (y0j[..., 0] - offset[..., 0]) / self.dt
         e = aj @ T
         b_w = bb - (aj * offset[:, None]).sum((2, 3))
-        has_box = self.vmin is not None
-        lo, hi = self._bounds(n, H, anchored) if has_box else (None, None)
+        lo, hi = self._bounds(n, H, anchored)
 
         singular = (e * e).sum((2, 3)) * row_norm**2 < 1e-20  # (B, m), in the rows' own units
-        relaxed = self._infeasible(e, lo, hi, b_w) & ~singular if has_box else np.zeros((B, m), bool)
+        relaxed = self._infeasible(e, lo, hi, b_w) & ~singular
         soft_weight = 1.0 / self.relax_weight
 
-        up, down, bar = self._initial_active(warm_start, B, n, H, m, has_box)
+        up, down, bar = _initial_active(warm_start, B, n, H, m)
         tol = self.tol * (1.0 + float(np.abs(c).max()))
         bar_tol = tol * (1 + np.abs(b_w))
         eye_m = np.eye(m)
         rhs_free = np.concatenate([c[..., None], e.transpose(0, 2, 3, 1)], axis=-1)  # (B, n, H, 1+m)
-        sol_free = P_inv @ rhs_free  # the solve of every joint without active bounds
+        sol_free = None  # the solve of every joint without active bounds, when first needed
+        nonsingular = ~singular
+        hi_tol, lo_tol = hi + tol, lo - tol
         moving = np.ones(B, dtype=bool)
         handoff = None
         for iteration in range(1, self.max_iter + 1):
             act = up | down
-            bounded = act.any(-1)  # (B, n): joints whose solve needs the active bounds
-            sol = sol_free
-            if has_box and bounded.any():
-                sol = sol_free.copy()
-                sol[bounded] = self._with_active_bounds(
-                    act[bounded], np.where(up, hi, lo)[bounded], sol_free[bounded], P_inv
-                )
+            if act.any():  # the joints' solves with their active bounds held, all joints in one chain
+                sol = _held_bounds(act.reshape(-1, H), np.where(up, hi, lo).reshape(-1, H),
+                                   rhs_free.reshape(-1, H, m + 1), self.dt, float(dtau), self.smoothing, anchored,
+                                   self.smooth_correction).reshape(B, n, H, m + 1)
+            else:
+                if sol_free is None:
+                    sol_free = P_inv @ rhs_free
+                sol = sol_free
             w1, w2 = sol[..., 0], sol[..., 1:].transpose(0, 3, 1, 2)
             s1 = (e * w1[:, None]).sum((2, 3))  # (B, m)
             S = np.einsum("brnh,bqnh->brq", e, w2)  # Schur complement of the rows
-            if not has_box and m > 1:
-                # Rows only: the dual is a small non-negative least-squares problem.
-                mu = _rows_dual(S, b_w - s1, singular)
-                w = w1 + np.einsum("bq,bqnh->bnh", mu, w2)
-                s_rows = s1 + np.einsum("brq,bq->br", S, mu)
-                moving[:] = False
-                break
             stiff = np.diagonal(S, axis1=1, axis2=2)
             # A row stiffer than its slack (S_rr < 1/ρ) can only be met by moving far along
             # directions it barely sees: treat it as incompatible with the box.
-            relaxed |= bar & (stiff < soft_weight) & ~singular
-            use = bar & ~singular
+            relaxed |= bar & (stiff < soft_weight) & nonsingular
+            use = bar & nonsingular
             reg = np.where(relaxed, soft_weight, 1e-13 * (1 + stiff))
+            rows_exact = m > 1 and (iteration > self.pdas_iters or primal)
             if m == 1:
                 mu = np.where(use, (b_w - s1) / np.where(use, S[:, :, 0] + reg, 1.0), 0.0)
+            elif rows_exact:
+                # Anti-cycling for the rows (the primal-dual row updates can cycle among them): their
+                # exact multipliers for the bounds held, the rows-only dual with the relaxed rows' slack.
+                mu = _rows_dual(S + eye_m * np.where(relaxed, soft_weight, 0.0)[:, None, :], b_w - s1, singular)
             else:
                 M = np.where(use[:, :, None] & use[:, None, :], S, 0.0) + eye_m * np.where(use, reg, 1.0)[:, None, :]
                 mu = np.linalg.solve(M, np.where(use, b_w - s1, 0.0)[..., None])[..., 0]
                 mu = np.where(use, mu, 0.0)
             w = w1 + np.einsum("bq,bqnh->bnh", mu, w2)
             s_rows = s1 + np.einsum("brq,bq->br", S, mu)
-            new_bar = np.where(bar, mu > 0, s_rows < b_w - bar_tol) & ~singular
+            new_bar = (mu > 0) if rows_exact else np.where(bar, mu > 0, s_rows < b_w - bar_tol)
+            new_bar &= nonsingular
             moving = (new_bar != bar).any(1)
-            if has_box:
-                r = c + np.einsum("bq,bqnh->bnh", mu, e) - w @ P  # P is symmetric
-                new_up = np.where(up, r > -tol, w > hi + tol)
-                new_down = np.where(down, r < tol, w < lo - tol)
-                if iteration > self.pdas_iters or primal:
-                    new_up, new_down = _primal_rule(up, down, new_up, new_down, r, tol)
-                moving |= (new_up != up).any((1, 2)) | (new_down != down).any((1, 2))
-                up, down = new_up, new_down
+            r = c + np.einsum("bq,bqnh->bnh", mu, e) - w @ P  # P is symmetric
+            new_up = np.where(up, r > -tol, w > hi_tol)
+            new_down = np.where(down, r < tol, w < lo_tol)
+            if iteration > self.pdas_iters or primal:
+                new_up, new_down = _primal_rule(up, down, new_up, new_down, r, tol)
+            moving |= (new_up != up).any((1, 2)) | (new_down != down).any((1, 2))
+            up, down = new_up, new_down
             bar = new_bar
             if not moving.any():
                 break
@@ -233,6 +251,17 @@ class ChunkQP:
             result.mu = result.mu[:, 0]
         return result
 
+    def rows(
+        self,
+        y0: torch.Tensor,
+        dtau: float,
+        start: torch.Tensor | None = None,
+        warm_start: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    ) -> CutRows:
+        """An empty set of barrier rows for the QP at y0 (B, H, n): add cutting planes one at a time
+        with :meth:`CutRows.add` and solve with every row so far (:meth:`CutRows.solve`)."""
+        return CutRows(self, y0, dtau, start, warm_start)
+
     def _finish_subset(self, result: QPResult, moving: np.ndarray, y0, a, b, dtau, start) -> None:
         """Re-solve the still-moving samples from their current active sets; merge in place."""
         idx = np.flatnonzero(moving)
@@ -247,40 +276,6 @@ class ChunkQP:
         for full, part in zip(result.active, sub.active, strict=True):
             full[idx] = part
         result.iterations += sub.iterations
-
-    @staticmethod
-    def _with_active_bounds(active: np.ndarray, bound: np.ndarray, free: np.ndarray, P_inv: np.ndarray) -> np.ndarray:
-        """Solutions with the active bounds held, from the unbounded ones (rows: joints).
-
-        With w = P⁻¹(r + E_A ν), holding w_A at its bounds needs (P⁻¹)_AA ν = bound − (P⁻¹r)_A:
-        a system as small as the active set (padded to the largest one), not H × H.
-        """
-        count = active.sum(-1)
-        kmax = int(count.max())
-        order = np.argsort(~active, axis=-1, kind="stable")[:, :kmax]  # active positions first
-        valid = np.arange(kmax)[None, :] < count[:, None]
-        target = np.zeros((active.shape[0], kmax, free.shape[-1]))
-        target[..., 0] = np.take_along_axis(bound, order, axis=-1)
-        resid = np.where(valid[..., None], target - np.take_along_axis(free, order[..., None], axis=1), 0.0)
-        G = P_inv[order[:, :, None], order[:, None, :]]
-        G = np.where(valid[:, :, None] & valid[:, None, :], G, np.eye(kmax))
-        nu = np.where(valid[..., None], np.linalg.solve(G, resid), 0.0)
-        out = free + P_inv[:, order].transpose(1, 0, 2) @ nu
-        out[..., 0] = np.where(active, bound, out[..., 0])  # held exactly, not up to round-off
-        out[..., 1:] = np.where(active[..., None], 0.0, out[..., 1:])
-        return out
-
-    @staticmethod
-    def _initial_active(warm_start, B: int, n: int, H: int, m: int, has_box: bool):
-        up = np.zeros((B, n, H), dtype=bool)
-        down = np.zeros_like(up)
-        bar = np.zeros((B, m), dtype=bool)
-        if warm_start is not None and warm_start[0].shape == (B, n, H):
-            if has_box:
-                up, down = warm_start[0].copy(), warm_start[1].copy()
-            k = min(m, warm_start[2].shape[1])
-            bar[:, :k] = warm_start[2][:, :k]
-        return up, down, bar
 
     @staticmethod
     def _fallback(y, mu, rows, P, T, c, e, b_w, lo, hi, offset):
@@ -317,6 +312,218 @@ class ChunkQP:
         return best.sum((2, 3)) < b - 1e-9 * (1 + np.abs(b))
 
 
+class CutRows:
+    """The barrier rows of one QP (one denoising step's cutting planes), solved as they grow.
+
+    Without a box (``eq_fm_cbf_const`` with smoothing only, or no terms) the QP in y is the
+    projection of y_free — y0 for the correction smoothing or none, K⁻¹y0/Δτ² for the chunk
+    smoothing λ‖Dy‖² — in the metric K = I/Δτ² + 2λDᵀD (tridiagonal per joint), so
+    y = y_free + Σ_r μ_r K⁻¹a_r. Each row's K⁻¹a_r (one O(H) banded solve per joint) and its
+    entries of S_rq = a_rᵀK⁻¹a_q are computed once, when the row is added; a solve is then the
+    m × m dual: μ = ReLU(gap)/S for one row (``eq_qp_sol`` in the metric K), non-negative least
+    squares for several. The active-set rules of :meth:`ChunkQP.solve` (unit-norm rows, the
+    singular and relaxed rows, the warm-started row activity at the tolerance) are kept, so
+    results agree with the dense solve (tests). With a box every solve is the active-set
+    iteration over all rows, warm-started from the previous one.
+    """
+
+    def __init__(self, qp: ChunkQP, y0: torch.Tensor, dtau: float, start: torch.Tensor | None,
+                 warm_start: tuple[np.ndarray, np.ndarray, np.ndarray] | None) -> None:
+        self.qp, self.y0, self.dtau, self.start, self.warm = qp, y0, float(dtau), start, warm_start
+        self.a: list[torch.Tensor] = []  # rows as given (B, H, n) and their bounds (B,)
+        self.b: list[torch.Tensor] = []
+        self._y_free: np.ndarray | None = None  # the box-free solve's state, set up on first use
+        self._positive: np.ndarray | None = None  # rows with μ > 0 in the last box-free solve
+
+    def _setup(self) -> None:
+        """y_free, the tolerance and the row storage of the box-free solve (once per QP)."""
+        qp, y = self.qp, _np(self.y0)
+        self._factor = _tridiagonal(y.shape[1], qp.dt, self.dtau, qp.smoothing)
+        chunk_smoothing = qp.smoothing > 0 and not qp.smooth_correction
+        self._y_free = _kinv(self._factor, y) / self.dtau**2 if chunk_smoothing else y
+        self._tol = qp.tol * (1.0 + _linear_term_max(y, qp, self.dtau))
+        # ‖Tᵀa‖ ≥ ‖a‖·min(1, dt)/2 (T's inverse is a difference matrix of norm ≤ 2/min(1, dt)): rows
+        # above this norm cannot fail the singularity test, which is evaluated only below it.
+        self._sure_norm2 = 4e-20 / min(1.0, qp.dt) ** 2
+        B, H, n = y.shape
+        capacity = 8  # rows: doubled when a QP has more (ChunkQP.solve with many rows)
+        self._units, self._k_units = np.empty((2, B, capacity, H, n))  # unit-norm rows, K⁻¹ of them
+        self._S = np.empty((B, capacity, capacity))
+        self._rows = np.empty((5, B, capacity))  # per row: bound, aᵀy_free, scale, norm (unit rows); singular
+
+    def _grow(self) -> None:
+        """Twice the row storage, the rows so far copied over."""
+        m = self._S.shape[1]
+        units, k_units = np.empty((2, *self._units.shape[:1], 2 * m, *self._units.shape[2:]))
+        S, rows = np.empty((self._S.shape[0], 2 * m, 2 * m)), np.empty((5, self._rows.shape[1], 2 * m))
+        units[:, :m], k_units[:, :m], S[:, :m, :m], rows[:, :, :m] = self._units, self._k_units, self._S, self._rows
+        self._units, self._k_units, self._S, self._rows = units, k_units, S, rows
+
+    def __len__(self) -> int:
+        return len(self.a)
+
+    def add(self, a: torch.Tensor, b: torch.Tensor) -> None:
+        """Add the row aᵀy ≥ b (``a`` (B, H, n), ``b`` (B,)); rows never change once added."""
+        self.a.append(a)
+        self.b.append(b)
+        if self.qp.vmin is not None:
+            return
+        if self._y_free is None:
+            self._setup()
+        m = len(self.a) - 1
+        a_np, b_np = _np(a), _np(b).reshape(-1)
+        B = a_np.shape[0]
+        if m == self._S.shape[1]:
+            self._grow()
+        norm2 = np.einsum("bhn,bhn->b", a_np, a_np)
+        norm = np.sqrt(norm2)
+        scale = np.where(norm > 0, 1.0 / np.where(norm > 0, norm, 1.0), 1.0)
+        unit = self._units[:, m]
+        np.multiply(a_np, scale[:, None, None], out=unit)
+        k_unit = self._k_units[:, m]
+        k_unit[...] = _kinv(self._factor, unit)
+        cross = np.einsum("bhn,brhn->br", k_unit, self._units[:, : m + 1])
+        self._S[:, m, : m + 1], self._S[:, : m + 1, m] = cross, cross
+        singular = np.zeros(B, dtype=bool)
+        small = norm2 < self._sure_norm2
+        if small.any():
+            singular[small] = _t_norm2(a_np[small], self.qp.dt) < 1e-20
+        self._rows[:, :, m] = b_np * scale, np.einsum("bhn,bhn->b", unit, self._y_free), scale, norm, singular
+
+    def solve(self) -> QPResult:
+        """The QP with every row added so far; ``mu`` is (B,) for one row, (B, m) for several."""
+        if self.qp.vmin is not None:
+            a = self.a[0] if len(self.a) == 1 else torch.stack(self.a, 1)
+            b = self.b[0] if len(self.b) == 1 else torch.stack(self.b, 1)
+            result = self.qp.solve(self.y0, a, b, self.dtau, start=self.start, warm_start=self.warm)
+        else:
+            result = self._solve_rows()
+        self.warm = result.warm_start()
+        return result
+
+    def terms_only(self) -> QPResult:
+        """The QP without a barrier row (the row 0 ≥ −1, always met): where the terms alone put y."""
+        if self.qp.vmin is not None:
+            y0 = self.y0
+            result = self.qp.solve(y0, torch.zeros_like(y0), torch.full_like(y0[:, 0, 0], -1.0), self.dtau,
+                                   start=self.start, warm_start=self.warm)
+        else:
+            if self._y_free is None:
+                self._setup()
+            B = self._y_free.shape[0]
+            zero = np.zeros(B)
+            result = _result(self.y0, self._y_free, zero, np.full(B, OPTIMAL), zero, 1, self._active(B, 1, None))
+        self.warm = result.warm_start()
+        return result
+
+    def _active(self, B: int, m: int, bar: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The active set a solve reports: no bounds (no box), the rows ``bar`` (inactive when None)."""
+        H, n = self._y_free.shape[1:]
+        no_bounds = np.zeros((B, n, H), dtype=bool)
+        return no_bounds, no_bounds.copy(), np.zeros((B, m), dtype=bool) if bar is None else bar
+
+    def _solve_rows(self) -> QPResult:
+        """The box-free dual: one row in closed form, several on their Schur complement (active-set
+        steps from the last solve's active rows, the NNLS where those do not settle)."""
+        m = len(self.a)
+        S = self._S[:, :m, :m]
+        b_w, s_free, scale, norm = self._rows[:4, :, :m]
+        singular = self._rows[4, :, :m] > 0
+        B = b_w.shape[0]
+        gap = b_w - s_free
+        relaxed = None
+        H, n = self._y_free.shape[1:]
+        bar = np.zeros((B, m), dtype=bool)  # the rows' activity of the warm start (no bounds without a box)
+        if self.warm is not None and self.warm[0].shape == (B, n, H):
+            k = min(m, self.warm[2].shape[1])
+            bar[:, :k] = self.warm[2][:, :k]
+        if m == 1:
+            # What the active-set iteration settles on: a row violated beyond the tolerance becomes
+            # active; one violated within it stays as the warm start had it.
+            bar = ~singular & ((gap > self._tol * (1 + np.abs(b_w))) | (bar & (gap > 0)))
+            stiff = S[:, :, 0]
+            soft = 1.0 / self.qp.relax_weight
+            relaxed = bar & (stiff < soft)  # stiffer than its slack: relaxed
+            reg = np.where(relaxed, soft, 1e-13 * (1 + stiff))
+            mu = np.where(bar, gap / np.where(bar, stiff + reg, 1.0), 0.0)
+            y = self._y_free + mu[:, 0, None, None] * self._k_units[:, 0]
+        else:  # the rows' activity stays the warm start's, as in the active-set iteration's rows-only exit
+            mu = _rows_dual(S, gap, singular, guess=self._guess(m))
+            y = self._y_free + np.einsum("br,brhn->bhn", mu, self._k_units[:, :m])
+        status = np.full(B, OPTIMAL, dtype=np.int64)
+        slack = np.zeros(B)
+        if relaxed is not None and relaxed.any():
+            status[relaxed.any(1)] = RELAXED
+            s_rows = s_free + np.einsum("brq,bq->br", S, mu)
+            slack = np.where(relaxed, np.maximum(b_w - s_rows, 0.0) * norm, 0.0).max(1)
+        if singular.any():
+            violated = np.einsum("brhn,bhn->br", self._units[:, :m], y) < b_w - self._tol * (1 + np.abs(b_w))
+            status[(singular & violated).any(1)] = SINGULAR
+        self._positive = mu > 0
+        mu = mu * scale  # multipliers of the rows as given
+        return _result(self.y0, y, mu[:, 0] if m == 1 else mu, status, slack, 1, self._active(B, m, bar))
+
+    def _guess(self, m: int) -> np.ndarray | None:
+        """The rows likely active in a solve with m rows: those of the last solve, and the rows added since."""
+        last = self._positive
+        if last is None:
+            return None
+        guess = np.ones((last.shape[0], m), dtype=bool)
+        guess[:, : last.shape[1]] = last
+        return guess
+
+
+def _result(like: torch.Tensor, y: np.ndarray, mu: np.ndarray, status: np.ndarray, slack: np.ndarray,
+            iterations: int, active: tuple[np.ndarray, np.ndarray, np.ndarray]) -> QPResult:
+    """A QPResult with y, mu and slack as tensors of ``like``'s dtype and device."""
+    to = lambda x: torch.from_numpy(np.ascontiguousarray(x)).to(like)  # noqa: E731
+    return QPResult(to(y), to(mu), torch.from_numpy(status), to(slack), iterations, active)
+
+
+@lru_cache(maxsize=32)
+def _tridiagonal(horizon: int, dt: float, dtau: float, weight: float) -> tuple[np.ndarray, np.ndarray]:
+    """LDLᵀ factor (LAPACK ``pttrf``) of each joint's K = I/Δτ² + 2λDᵀD, D the (H − 1) × H
+    finite differences over ``dt`` (``eq_joint_ang``); cached, read-only."""
+    lap = 2.0 * weight / dt**2
+    diag = np.full(horizon, 1.0 / dtau**2 + 2.0 * lap)
+    diag[[0, -1]] = 1.0 / dtau**2 + lap
+    if horizon == 1:  # one waypoint: no differences, K = 1/Δτ² (LAPACK wants an off-diagonal)
+        diag[0] = 1.0 / dtau**2
+        d, e, info = diag, np.zeros(0), 0
+    else:
+        d, e, info = lapack.dpttrf(diag, np.full(horizon - 1, -lap))
+    if info != 0:
+        raise ValueError(f"ChunkQP: the smoothing metric is not positive definite (dtau={dtau}, weight={weight})")
+    for array in (d, e):  # shared by every solve through the cache: never updated in place
+        array.setflags(write=False)
+    return d, e
+
+
+def _kinv(factor: tuple[np.ndarray, np.ndarray], x: np.ndarray) -> np.ndarray:
+    """K⁻¹x for chunks x (B, H, n): one banded solve with the B·n joints as right-hand sides."""
+    B, H, n = x.shape
+    if H == 1:
+        return x / factor[0][0]
+    sol, _ = lapack.dpttrs(*factor, x.transpose(1, 0, 2).reshape(H, B * n))
+    return sol.reshape(H, B, n).transpose(1, 0, 2)
+
+
+def _t_norm2(a: np.ndarray, dt: float) -> np.ndarray:
+    """‖Tᵀa‖² per sample (B,) for rows a (B, H, n): the row in the velocity coordinates w of
+    :meth:`ChunkQP.solve` (first entry Σ_i a_i, then dt Σ_{i ≥ k} a_i), its singularity test."""
+    tail = np.cumsum(a[:, ::-1], 1)[:, ::-1]
+    return (tail[:, 0] ** 2).sum(1) + dt**2 * (tail[:, 1:] ** 2).sum((1, 2))
+
+
+def _linear_term_max(y0: np.ndarray, qp: ChunkQP, dtau: float) -> float:
+    """max |c| of the linear term of :meth:`ChunkQP.solve` in w (unanchored), which scales its tolerance."""
+    tail = np.cumsum(y0[:, ::-1], 1)[:, ::-1] / dtau**2
+    c = np.concatenate([tail[:, :1], qp.dt * tail[:, 1:]], 1)
+    if qp.smooth_correction and qp.smoothing > 0:
+        c[:, 1:] += 2.0 * qp.smoothing * np.diff(y0, axis=1) / qp.dt
+    return float(np.abs(c).max())
+
+
 def _frozen(x) -> np.ndarray:
     out = np.array(x.detach().cpu() if isinstance(x, torch.Tensor) else x, dtype=np.float64).reshape(-1)
     out.setflags(write=False)
@@ -335,6 +542,80 @@ def _box_bounds(vmin: bytes, n_lo: int, vmax: bytes, n_hi: int, n: int, H: int, 
     return lo, hi
 
 
+def _initial_active(warm_start, B: int, n: int, H: int, m: int):
+    """The active set (upper, lower bounds (B, n, H), barrier rows (B, m)) to start from: a previous
+    solve's (``warm_start``); rows beyond the previous solve's inactive."""
+    up = np.zeros((B, n, H), dtype=bool)
+    down = np.zeros_like(up)
+    bar = np.zeros((B, m), dtype=bool)
+    if warm_start is not None and warm_start[0].shape == (B, n, H):
+        up, down = warm_start[0].copy(), warm_start[1].copy()
+        k = min(m, warm_start[2].shape[1])
+        bar[:, :k] = warm_start[2][:, :k]
+    return up, down, bar
+
+
+def _held_bounds(active: np.ndarray, bound: np.ndarray, rhs: np.ndarray, dt: float, dtau: float, weight: float,
+                 anchored: bool, smooth_first: bool) -> np.ndarray:
+    """min ½wᵀPw − rhsᵀw per joint (rows) and right-hand side (last axis) with the active w held:
+    at ``bound`` for the first right-hand side (c), at 0 for the others (the rows' directions e).
+
+    P = TᵀT/Δτ² + 2λ diag(S) is dense in w, but in the positions u = Tw it is the tridiagonal
+    metric of ``eq_fm_cbf_const``. Holding the active velocities fixes each stretch of waypoints
+    between two free velocities to move as one block: u_i = t_i + z_{b(i)}, t from the held
+    velocities, z_j = Σ_{l ≤ j} s_l w_l the blocks' levels. In z the problem is tridiagonal again —
+    diagonal nⱼ/Δτ² + q_j + q_{j+1}, off-diagonal −q_{j+1} (n_j waypoints in block j,
+    q_j = 2λS_j/s_j² its velocity's smoothing, s_j its column of T), diagonally dominant — so every
+    joint, chained into one system, is a single O(H) banded solve (LAPACK ``pttrf``/``pttrs``) in
+    place of dense solves as large as the active sets.
+    """
+    J, H, C = rhs.shape
+    free = ~active
+    out = np.zeros((J, H, C))
+    out[..., 0] = np.where(active, bound, 0.0)
+    flat = np.flatnonzero(free)
+    if flat.size == 0:
+        return out
+    joint, k = np.divmod(flat, H)
+    step, q_all = _chain_weights(H, dt, weight, anchored, smooth_first)
+    t = np.cumsum(out[..., 0] * step, axis=1)
+    inside = np.cumsum(free, axis=1) > 0  # waypoints at or after the joint's first free velocity
+    block = (np.cumsum(free.ravel()) - 1).reshape(J, H)[inside]
+    size = np.bincount(block, minlength=flat.size)
+    t_sum = np.bincount(block, weights=t[inside], minlength=flat.size)
+    s_k, q = step[k], q_all[k]
+    same = joint[1:] == joint[:-1]  # free velocity j + 1 is in velocity j's joint
+    q_next = np.where(same, q[1:], 0.0)
+    rho = rhs.reshape(J * H, C)[flat] / s_k[:, None]
+    b = rho.copy()
+    b[:-1] -= np.where(same[:, None], rho[1:], 0.0)
+    b[:, 0] -= t_sum / dtau**2
+    diag = size / dtau**2 + q
+    diag[:-1] += q_next
+    if flat.size == 1:
+        z = b / diag[:, None]
+    else:
+        d, e, _ = lapack.dpttrf(diag, -q_next)
+        z, _ = lapack.dpttrs(d, e, b)
+    z[1:] -= np.where(same[:, None], z[:-1], 0.0)  # the free velocities from the blocks' levels
+    out.reshape(J * H, C)[flat] = z / s_k[:, None]
+    return out
+
+
+@lru_cache(maxsize=32)
+def _chain_weights(horizon: int, dt: float, weight: float, anchored: bool, smooth_first: bool):
+    """T's column scales s (1 for the unanchored w₀, the first position; dt else) and each velocity's
+    smoothing weight q = 2λS/s² in the block chain of :func:`_held_bounds`; cached, read-only."""
+    step = np.full(horizon, dt)
+    step[0] = dt if anchored else 1.0
+    smooth = np.ones(horizon)
+    smooth[0] = 1.0 if anchored and smooth_first else 0.0
+    q = 2.0 * weight * smooth / step**2
+    for array in (step, q):
+        array.setflags(write=False)
+    return step, q
+
+
 def _primal_rule(up, down, new_up, new_down, r, tol):
     """Anti-cycling after the primal-dual phase: a sample that adds bounds releases none, and
     one that adds none releases only its worst-signed multiplier (primal active-set steps)."""
@@ -349,20 +630,50 @@ def _primal_rule(up, down, new_up, new_down, r, tol):
     return keep_up, keep_down
 
 
-def _rows_dual(S: np.ndarray, gap: np.ndarray, singular: np.ndarray) -> np.ndarray:
-    """ν ≥ 0 minimising ½νᵀSν − gapᵀν per sample (Lawson–Hanson NNLS on S's Cholesky factor)."""
-    from scipy.optimize import nnls
+def _rows_dual(S: np.ndarray, gap: np.ndarray, singular: np.ndarray, guess: np.ndarray | None = None) -> np.ndarray:
+    """ν ≥ 0 minimising ½νᵀSν − gapᵀν per sample (Lawson–Hanson NNLS on S's Cholesky factor).
 
+    ``guess`` (B, m): rows expected active (the previous cut's active rows and the new one). Where
+    the guess satisfies the optimality conditions — its multipliers positive, every other row met —
+    it is the solution (the dual is strictly convex) and the NNLS is skipped.
+    """
     B, m = gap.shape
     mu = np.zeros((B, m))
     for i in range(B):
         keep = ~singular[i]
         if not keep.any():
             continue
-        Si = S[i][np.ix_(keep, keep)]
-        L = np.linalg.cholesky(Si + np.eye(int(keep.sum())) * 1e-12 * (1 + np.trace(Si)))
-        mu[i, keep] = nnls(L.T, np.linalg.solve(L, gap[i, keep]))[0]
+        Si = S[i] if keep.all() else S[i][np.ix_(keep, keep)]
+        Si = Si + np.eye(len(Si)) * 1e-12 * (1 + np.trace(Si))
+        gi = gap[i, keep]
+        if guess is not None and _guess_is_optimal(Si, gi, guess[i, keep], mu[i], keep):
+            continue
+        L = np.linalg.cholesky(Si)
+        mu[i, keep] = nnls(L.T, np.linalg.solve(L, gi))[0]
     return mu
+
+
+def _guess_is_optimal(S: np.ndarray, gap: np.ndarray, active: np.ndarray, out: np.ndarray, keep: np.ndarray) -> bool:
+    """Active-set steps on ½νᵀSν − gapᵀν, ν ≥ 0, from the rows ``active``: solve on the active rows,
+    drop the most negative multiplier or add the most violated row, a few times. On reaching the
+    optimality conditions (KKT: ν_active > 0 and gap − Sν ≤ 0 on the other rows) write ν into
+    ``out[keep]`` and return True; False leaves the problem to the NNLS."""
+    active = active.copy()
+    for _ in range(2 * len(gap)):
+        if not active.any():
+            return False
+        nu = np.zeros(len(gap))
+        nu[active] = np.linalg.solve(S[np.ix_(active, active)], gap[active])
+        if (nu[active] <= 0).any():
+            active[np.flatnonzero(active)[np.argmin(nu[active])]] = False
+            continue
+        violation = np.where(active, -np.inf, gap - S @ nu)
+        worst = int(np.argmax(violation))
+        if violation[worst] <= 0:
+            out[keep] = nu
+            return True
+        active[worst] = True
+    return False
 
 
 def _np(x: torch.Tensor) -> np.ndarray:

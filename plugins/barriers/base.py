@@ -7,7 +7,7 @@ from collections.abc import Sequence
 
 import torch
 
-from barrierflow.kinematics import Kinematics
+from barrierflow.kinematics import Kinematics, PointKinematics
 
 
 def as_param(value: Sequence[float] | torch.Tensor | float, name: str, owner: str) -> torch.Tensor:
@@ -61,10 +61,16 @@ class Barrier(ABC):
 
     def evaluate(self, q: torch.Tensor, kinematics: Kinematics) -> tuple[torch.Tensor, torch.Tensor]:
         """Per-waypoint ``h`` (B, H) and ``∇_q h`` (B, H, n) for joint chunks ``q`` (B, H, n)."""
+        if type(kinematics) is PointKinematics:  # p = q: the Jacobian is the identity, ∇_q h = ∂h/∂p
+            return self.h_task(kinematics.position(q, self.frame))
         p, jac = kinematics.position_and_jacobian(q, self.frame)
         h, dh_dp = self.h_task(p)
         return h, torch.einsum("bhd,bhdn->bhn", dh_dp, jac)
 
+    def h_value(self, p: torch.Tensor) -> torch.Tensor:
+        """``h`` (B, H) alone for positions ``p`` (B, H, d); subclasses may skip the gradient."""
+        return self.h_task(p)[0]
+
     def value(self, q: torch.Tensor, kinematics: Kinematics) -> torch.Tensor:
         """Per-waypoint ``h`` only (no Jacobian)."""
-        return self.h_task(kinematics.position(q, self.frame))[0]
+        return self.h_value(kinematics.position(q, self.frame))

@@ -37,13 +37,21 @@ class SphereBarrier(Barrier):
             )
 
     def h_task(self, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        diff = self._offset(p)
+        return (diff * diff).sum(-1) - self.radius**2, 2.0 * diff
+
+    def h_value(self, p: torch.Tensor) -> torch.Tensor:
+        """``eq_spherical_barrier`` without its gradient."""
+        diff = self._offset(p)
+        return (diff * diff).sum(-1) - self.radius**2
+
+    def _offset(self, p: torch.Tensor) -> torch.Tensor:
         c = per_waypoint(self.center, p, 1)
         if c.shape[-1] != p.shape[-1]:
             raise ValueError(
                 f"SphereBarrier: center has {c.shape[-1]} components, the frame position has {p.shape[-1]}"
             )
-        diff = p - c
-        return (diff * diff).sum(-1) - self.radius**2, 2.0 * diff
+        return p - c
 
     def __repr__(self) -> str:
         return f"SphereBarrier(center={self.center.tolist()}, radius={self.radius}, frame={self.frame!r})"

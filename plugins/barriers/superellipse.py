@@ -33,13 +33,22 @@ class SuperellipseBarrier(Barrier):
         self.radius = float(r)
 
     def h_task(self, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        d = self._scaled(p)
+        d_last = d ** (self.order - 1)  # shared by h and its gradient
+        return (d_last * d).sum(-1) - 1.0, d_last * (self.order / self.radius)
+
+    def h_value(self, p: torch.Tensor) -> torch.Tensor:
+        """h without its gradient (the same arithmetic as :meth:`h_task`: bit-identical values)."""
+        d = self._scaled(p)
+        return (d ** (self.order - 1) * d).sum(-1) - 1.0
+
+    def _scaled(self, p: torch.Tensor) -> torch.Tensor:
         c = per_waypoint(self.center, p, 1)
         if c.shape[-1] != p.shape[-1]:
             raise ValueError(
                 f"SuperellipseBarrier: center has {c.shape[-1]} components, the frame position has {p.shape[-1]}"
             )
-        d = (p - c) / self.radius
-        return (d**self.order).sum(-1) - 1.0, self.order * d ** (self.order - 1) / self.radius
+        return (p - c) / self.radius
 
     def __repr__(self) -> str:
         return (

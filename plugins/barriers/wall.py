@@ -34,12 +34,18 @@ class WallBarrier(Barrier):
         self.offset = as_param(offset, "offset", "WallBarrier")
 
     def h_task(self, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        n = self._normal(p)
+        return (p * n).sum(-1) - per_waypoint(self.offset, p, 0), n.expand_as(p)
+
+    def h_value(self, p: torch.Tensor) -> torch.Tensor:
+        """``eq_wall_barrier`` without its (constant) gradient."""
+        return (p * self._normal(p)).sum(-1) - per_waypoint(self.offset, p, 0)
+
+    def _normal(self, p: torch.Tensor) -> torch.Tensor:
         n = per_waypoint(self.normal, p, 1)
-        d = per_waypoint(self.offset, p, 0)
         if n.shape[-1] != p.shape[-1]:
             raise ValueError(f"WallBarrier: normal has {n.shape[-1]} components, the frame position has {p.shape[-1]}")
-        h = (p * n).sum(-1) - d
-        return h, n.expand_as(p)
+        return n
 
     def __repr__(self) -> str:
         return f"WallBarrier(normal={self.normal.tolist()}, offset={self.offset.tolist()}, frame={self.frame!r})"

@@ -44,3 +44,17 @@ def test_moving_obstacle_per_waypoint_centre():
     bar = SphereBarrier(centres, 0.5)
     q = centres.unsqueeze(0).clone()
     assert torch.allclose(bar.value(q, kin), torch.full((1, 5), -0.25, dtype=q.dtype))
+
+
+def test_barrier_values_alone_equal_the_values_with_gradients():
+    """``value`` (no gradient: ``h_value``) and ``evaluate`` give bit-identical h, so the cutting-plane
+    loop compares the same numbers whichever it evaluated; on identity kinematics ∇_q h = ∂h/∂p."""
+    from barrierflow.kinematics import PointKinematics
+    from barrierflow.plugins.barriers.superellipse import SuperellipseBarrier
+
+    kin = PointKinematics(2)
+    q = torch.randn(3, 7, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(0)) * 2
+    for bar in (SphereBarrier([0.5, 0.2], 0.7), WallBarrier([1.0, -2.0], 0.3), SuperellipseBarrier([0.1, 0.4], 4, 0.8)):
+        h, grad = bar.evaluate(q, kin)
+        assert torch.equal(bar.value(q, kin), h)
+        assert torch.equal(grad, bar.h_task(q)[1])

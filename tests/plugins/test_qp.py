@@ -1,5 +1,7 @@
 """The structured QP solver against a reference solver (proxsuite through qpsolvers)."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import qpsolvers
@@ -117,3 +119,174 @@ def test_singular_gradient_is_flagged():
     res = project_halfspace(y0, a, torch.tensor([1.0, -1.0], dtype=torch.float64))
     assert res.status.tolist() == [SINGULAR, OPTIMAL]
     assert torch.isfinite(res.y).all()
+
+
+def _random_rows(rng, B, H, n, m, y0):
+    """m cutting-plane-like rows (nearly parallel, like re-linearisations) met at y0 with a margin to go."""
+    base = rng.normal(size=(B, 1, H, n))
+    a = base + 0.3 * rng.normal(size=(B, m, H, n))
+    b = (a * y0[:, None]).sum((2, 3)) + rng.uniform(0.05, 0.5, size=(B, m))
+    return a, b
+
+
+@pytest.mark.parametrize("smoothing", ["none", "correction", "chunk"])
+@pytest.mark.parametrize("H", [1, 12, 40])
+def test_cut_rows_agree_with_the_dense_solver_and_the_reference_row_by_row(smoothing, H):
+    """CutRows (banded y-space solves, rows kept between cuts) against the dense w-space active-set
+    solver of the same QP (a box too wide to bind sends ChunkQP there) and against proxsuite, after
+    every added row; a zero row (singular, met) and a passing row (0 ≥ −1) ride along."""
+    rng = np.random.default_rng(H + 7 * len(smoothing))
+    B, n, m, dtau, dt = 3, 3, 6, 0.1, 1 / 30
+    lam = {"none": 0.0, "correction": 30.0, "chunk": 0.05}[smoothing]
+    y0 = np.cumsum(rng.normal(size=(B, H, n)) * 0.02, 1)
+    a, b = _random_rows(rng, B, H, n, m, y0)
+    a[2, 1], b[2, 1] = 0.0, -1.0  # sample 2: a passing row
+    kw = dict(dt=dt, smoothing=lam, smooth_correction=smoothing == "correction")
+    qp, dense = ChunkQP(**kw), ChunkQP(**kw, vmin=np.full(n, -1e6), vmax=np.full(n, 1e6))
+    y0_t = torch.tensor(y0)
+    cuts = qp.rows(y0_t, dtau)
+    for r in range(m):
+        cuts.add(torch.tensor(a[:, r]), torch.tensor(b[:, r]))
+        res = cuts.solve()
+        rows_a, rows_b = torch.tensor(a[:, : r + 1]), torch.tensor(b[:, : r + 1])
+        ref_dense = dense.solve(y0_t, rows_a[:, 0] if r == 0 else rows_a, rows_b[:, 0] if r == 0 else rows_b, dtau)
+        assert res.status.tolist() == ref_dense.status.tolist() == [OPTIMAL] * B
+        assert torch.allclose(res.y, ref_dense.y, rtol=0, atol=1e-9)
+        assert torch.allclose(res.mu, ref_dense.mu, rtol=1e-6, atol=1e-6)
+        whole = qp.solve(y0_t, rows_a[:, 0] if r == 0 else rows_a, rows_b[:, 0] if r == 0 else rows_b, dtau)
+        # ChunkQP.solve without a box is the same computation, all rows at once (its dual from scratch)
+        assert torch.allclose(whole.y, res.y, rtol=0, atol=1e-12)
+        if r in (0, m - 1):
+            for i in range(B):
+                ref = reference(y0[i], list(a[i, : r + 1]), list(b[i, : r + 1]), dtau, dt, lam,
+                                correction=smoothing == "correction")
+                assert np.abs(res.y[i].numpy() - ref).max() < 1e-6
+    # every row met, up to the rows' dual regularisation (1e-12 of S's trace, as in the dense solver)
+    assert (torch.einsum("bmhn,bhn->bm", torch.tensor(a), res.y) >= torch.tensor(b) - 1e-8).all()
+
+
+def test_cut_rows_chunk_smoothing_at_maze_size_matches_the_dense_solve():
+    """The Maze2D setting (H = 384, 2 dims, the paper's λ‖Dy‖² with λ = 3000, Δτ = 1/16), with more
+    rows than CutRows first stores (10 > 8): banded and dense solves agree."""
+    rng = np.random.default_rng(11)
+    B, H, n, dtau = 1, 384, 2, 1 / 16
+    y0 = np.cumsum(rng.normal(size=(B, H, n)) * 0.05, 1)
+    a, b = _random_rows(rng, B, H, n, 10, y0)
+    y0_t, a_t, b_t = torch.tensor(y0), torch.tensor(a), torch.tensor(b)
+    res = ChunkQP(dt=1.0, smoothing=3000.0).solve(y0_t, a_t, b_t, dtau)
+    dense = ChunkQP(dt=1.0, smoothing=3000.0, vmin=np.full(n, -1e6), vmax=np.full(n, 1e6)).solve(y0_t, a_t, b_t, dtau)
+    assert res.status.tolist() == dense.status.tolist() == [OPTIMAL]
+    assert torch.allclose(res.y, dense.y, rtol=0, atol=1e-8)
+    free = ChunkQP(dt=1.0, smoothing=3000.0).rows(y0_t, dtau).terms_only()
+    free_dense = ChunkQP(dt=1.0, smoothing=3000.0, vmin=np.full(n, -1e6), vmax=np.full(n, 1e6)).rows(
+        y0_t, dtau).terms_only()
+    assert torch.allclose(free.y, free_dense.y, rtol=0, atol=1e-8)
+
+
+def test_cut_rows_flag_singular_and_relaxed_rows_like_the_dense_solver():
+    """A violated zero row is SINGULAR; a row stiffer than its slack weight is RELAXED — in both solvers."""
+    y0 = torch.zeros(2, 6, 2, dtype=torch.float64)
+    a = torch.zeros(2, 6, 2, dtype=torch.float64)
+    b = torch.tensor([1.0, -1.0], dtype=torch.float64)
+    dense = ChunkQP(dt=0.1, smoothing=0.01, vmin=np.full(2, -1e6), vmax=np.full(2, 1e6))
+    for qp in (ChunkQP(dt=0.1, smoothing=0.01), dense):
+        res = qp.solve(y0, a, b, 0.1)
+        assert res.status.tolist() == [SINGULAR, OPTIMAL] and torch.equal(res.y, y0)
+    stiff = torch.ones(1, 6, 2, dtype=torch.float64)
+    for qp in (ChunkQP(dt=0.1, smoothing=1e9, relax_weight=1e3),
+               ChunkQP(dt=0.1, smoothing=1e9, relax_weight=1e3, vmin=np.full(2, -1e6), vmax=np.full(2, 1e6))):
+        res = qp.solve(y0[:1], stiff, torch.tensor([1.0], dtype=torch.float64), 1e-4)
+        assert res.status.tolist() == [RELAXED] and float(res.slack[0]) > 0
+
+
+def test_rows_that_cycled_under_the_box_now_converge_to_the_exact_solution():
+    """Two QArm from-state-box cuts (6 and 8 rows, no bound active) on which the primal-dual row
+    updates cycled until the iteration limit and the DAQP fallback: the rows' exact multipliers in
+    the anti-cycling phase settle them, at DAQP's solution."""
+    data = np.load(Path(__file__).parent / "data" / "qarm_box_cycling_rows.npz")
+    for k in range(2):
+        dt, lam, rho, correction = data[f"cfg_{k}"]
+        qp = ChunkQP(dt=dt, smoothing=lam, vmin=data[f"vmin_{k}"], vmax=data[f"vmax_{k}"], relax_weight=rho,
+                     smooth_correction=bool(correction))
+        warm = tuple(data[f"warm{j}_{k}"] for j in range(3))
+        y0, a, b = (torch.tensor(data[f"{x}_{k}"]) for x in ("y0", "a", "b"))
+        res = qp.solve(y0, a, b, float(data[f"dtau_{k}"]), start=torch.tensor(data[f"start_{k}"]), warm_start=warm)
+        assert int(res.status[0]) == OPTIMAL and res.iterations < qp.max_iter
+        exact = qp.solve(y0, a, b, float(data[f"dtau_{k}"]), start=torch.tensor(data[f"start_{k}"]),
+                         warm_start=warm, primal=True)  # the anti-cycling rules from the start
+        assert torch.allclose(res.y, exact.y, rtol=0, atol=1e-9)
+        daqp = _daqp_solution(qp, y0, a, b, float(data[f"dtau_{k}"]), torch.tensor(data[f"start_{k}"]))
+        assert np.abs(res.y[0].numpy() - daqp).max() < 1e-7
+
+
+def _daqp_solution(qp, y0, a, b, dtau, start):
+    """The QP in w solved by ChunkQP's DAQP fallback from scratch, as y (H, n)."""
+    from barrierflow.plugins.qp import _structure
+
+    B, H, n = y0.shape
+    T, P, _ = _structure(H, qp.dt, dtau, qp.smoothing, True, qp.smooth_correction)
+    scale = 1.0 / a.flatten(2).norm(dim=-1)
+    aj = (a * scale[..., None, None]).numpy().transpose(0, 1, 3, 2)
+    offset = start.numpy()[:, :, None]
+    y0j = y0.numpy().transpose(0, 2, 1)
+    c = (y0j - offset) @ T / dtau**2
+    c[..., 1:] += 2.0 * qp.smoothing * np.diff(y0j, axis=-1) / qp.dt
+    c[..., 0] += 2.0 * qp.smoothing * (y0j[..., 0] - offset[..., 0]) / qp.dt
+    e = aj @ T
+    b_w = (b * scale).numpy() - (aj * offset[:, None]).sum((2, 3))
+    lo, hi = qp._bounds(n, H, True)
+    y, _ = ChunkQP._fallback(np.zeros((B, H, n)), np.zeros(b_w.shape), np.array([True]), P, T, c, e, b_w, lo, hi,
+                             offset)
+    return y[0]
+
+
+def test_rows_dual_accepts_a_guess_only_when_it_is_the_optimum():
+    """The warm guess of the rows' dual (last cut's active rows plus the new one) gives the NNLS
+    solution whether the guess is right, too large or wrong."""
+    from barrierflow.plugins.qp import _rows_dual
+
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        m = int(rng.integers(2, 9))
+        A = rng.normal(size=(1, m, 12)) + rng.normal(size=(1, 1, 12))
+        S = A @ A.transpose(0, 2, 1)
+        gap = rng.normal(size=(1, m))
+        singular = np.zeros((1, m), dtype=bool)
+        exact = _rows_dual(S, gap, singular)
+        for guess in (exact > 0, np.ones((1, m), dtype=bool), rng.random((1, m)) < 0.5):
+            assert np.abs(_rows_dual(S, gap, singular, guess=guess) - exact).max() < 1e-9 * (1 + np.abs(exact).max())
+
+
+def _dense_held(active, bound, rhs, P):
+    """Reference for _held_bounds: per joint, the KKT system of min ½wᵀPw − rhsᵀw with w_A held, dense."""
+    J, H, C = rhs.shape
+    out = np.zeros((J, H, C))
+    for j in range(J):
+        A, F = active[j], ~active[j]
+        fixed = np.zeros((H, C))
+        fixed[A, 0] = bound[j, A]
+        out[j] = fixed
+        if F.any():
+            out[j, F] = np.linalg.solve(P[np.ix_(F, F)], rhs[j, F] - P[np.ix_(F, A)] @ fixed[A])
+    return out
+
+
+def test_held_bounds_chain_solve_equals_the_dense_kkt_solve():
+    """The block-tridiagonal solve with active bounds held (all joints in one banded chain) against
+    dense solves of the same reduced systems, over drawn horizons, active sets, smoothing and anchoring."""
+    from barrierflow.plugins.qp import _held_bounds, _structure
+
+    rng = np.random.default_rng(2)
+    for _ in range(200):
+        H, J, C = int(rng.integers(1, 40)), int(rng.integers(1, 7)), int(rng.integers(1, 4))
+        dt, dtau = float(rng.uniform(0.01, 1.0)), float(rng.uniform(0.05, 0.5))
+        lam = float(rng.choice([0.0, rng.uniform(0.0, 100.0)]))
+        anchored, smooth_first = bool(rng.integers(2)), bool(rng.integers(2))
+        _, P, _ = _structure(H, dt, dtau, lam, anchored, smooth_first)
+        active = rng.random((J, H)) < rng.uniform(0.0, 1.0)
+        if not anchored:
+            active[:, 0] = False  # the first position is never bounded
+        bound, rhs = rng.normal(size=(J, H)), rng.normal(size=(J, H, C))
+        got = _held_bounds(active, bound, rhs, dt, dtau, lam, anchored, smooth_first)
+        ref = _dense_held(active, bound, rhs, P)
+        assert np.abs(got - ref).max() < 1e-9 * (1 + np.abs(ref).max())
