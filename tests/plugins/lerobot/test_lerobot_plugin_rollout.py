@@ -47,7 +47,7 @@ def spy(monkeypatch):
 
 def test_rollout_keeps_the_arm_out_where_the_unfiltered_policy_enters(monkeypatch, tmp_path, safe_dir, spy):
     unfiltered, _ = _rollout(
-        monkeypatch, safe_dir, tmp_path / "free.json", "--duration=4",
+        monkeypatch, safe_dir, tmp_path / "free.json", "--duration=8",  # wall clock: room for a loaded CPU
         "--policy.safety.cbf_fm=false", "--policy.safety.e2e=false",
     )
     assert len(unfiltered) >= 5 and unfiltered.min() < 0  # the tool went into the sphere
