@@ -18,6 +18,12 @@ dataset:
   use_videos: false
   image_writer_threads: 4
   environment_state: true
+  # What the arm executes while the expert demonstrates (the recorded action stays the expert's command,
+  # barrierflow.sim.perturb): the states a filtered, imperfect policy visits. Measured (seeds 1000-1049):
+  # neither: every filter deadlocks at the wall (0/50 success); filtered half only: CBF-FM 16/50;
+  # both: unfiltered 49/50, CBF-FM 48/50 (100 % safe).
+  filtered_fraction: 0.5   # half the episodes executed through the E2E-CBF filter (dataset.filter)
+  action_noise: 0.03       # DART: radians of slowly varying offset on the executed arm joints
 safety:
   method: cbf_fm
   alpha: 4.0           # discrete condition: alpha·Δτ < 1 with the 5 Euler steps (Δτ = 0.2)
