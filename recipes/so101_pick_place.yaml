@@ -34,7 +34,9 @@ safety:
   barriers:
     - {type: sphere, center: [0.22, 0.0, 0.03], radius: 0.07, frame: gripperframe}
   terms:               # eq_fm_cbf_const: smooth, speed-limited chunks the arm can track (units of the action)
-    - {type: smoothing, weight: 30.0, dt: 0.0333333}   # of the correction: detours ramp up from the state
+    - {type: smoothing, weight: 3000.0, dt: 0.0333333}   # of the correction: a detour, not a dent at one waypoint
+    # weight measured in closed loop (CBF-FM, seeds 1000-1049, shipped checkpoint; unfiltered 39/50 success):
+    # 30: 48/50 safe, 39/50 success; 300: 49/50, 38/50; 1000: 49/50, 39/50; 3000: 50/50, 38/50
     # optional from-state speed limit (tested in tests/plugins/test_recipe_safety.py); measured in closed loop
     # it costs success (the arm reaches the object late and the policy closes on time, not on contact):
     # arm: the expert data's largest lead of a commanded waypoint over the measured state is 236 °/s (the servos
