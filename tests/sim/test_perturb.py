@@ -34,7 +34,9 @@ def test_filtered_episode_keeps_the_expert_labels_and_executes_safely(kind) -> N
     the recipe's CBF-FM (on the expert's upcoming chunk, receding horizon) the same episode stays
     behind it (MuJoCo's own h), succeeds, and records exactly the clean run's commands (the QArm
     expert's plan does not depend on the measured state)."""
-    recipe = load_recipe("qarm_table_cleanup", ["dataset.filtered_fraction=1.0", f"dataset.filter={kind}"])
+    recipe = load_recipe(
+        "qarm_table_cleanup", ["dataset.filtered_fraction=1.0", f"dataset.filter={kind}", "dataset.action_noise=0.0"]
+    )
     seed = 3
     clean, clean_summary = _expert_run(recipe, seed)
     env = make_env(recipe)
@@ -69,13 +71,14 @@ def test_upcoming_commands_do_not_advance_the_expert() -> None:
 
 
 def test_which_episodes_are_filtered_is_a_function_of_the_seed() -> None:
-    recipe = load_recipe("qarm_table_cleanup", ["dataset.filtered_fraction=0.3"])
+    recipe = load_recipe("qarm_table_cleanup", ["dataset.filtered_fraction=0.3", "dataset.action_noise=0.0"])
     a, b = Perturbation(recipe), Perturbation(recipe)
     picks = [a.for_episode(s).filtered for s in range(400)]
     assert picks == [b.for_episode(s).filtered for s in range(400)]
     # binomial(400, 0.3): mean 120, std 9.2 -> a 4-sigma band
     assert 83 <= sum(picks) <= 157
-    assert Perturbation(load_recipe("qarm_table_cleanup", ["dataset.filtered_fraction=0.0"])).for_episode(0) is None
+    unperturbed = load_recipe("qarm_table_cleanup", ["dataset.filtered_fraction=0.0", "dataset.action_noise=0.0"])
+    assert Perturbation(unperturbed).for_episode(0) is None
 
 
 def test_action_noise_is_an_ornstein_uhlenbeck_offset_on_the_arm_only() -> None:
@@ -98,7 +101,8 @@ def test_collect_writes_expert_labels_from_filtered_states(tmp_path) -> None:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     recipe = load_recipe(
-        "qarm_table_cleanup", ["dataset.filtered_fraction=1.0", "dataset.image_writer_threads=0"]
+        "qarm_table_cleanup",
+        ["dataset.filtered_fraction=1.0", "dataset.action_noise=0.0", "dataset.image_writer_threads=0"],
     )
     res = collect(recipe, tmp_path / "ds", episodes=1)
     assert res.new_episodes == 1 and res.filtered == 1 and res.as_dict()["filtered_episodes"] == 1
