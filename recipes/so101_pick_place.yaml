@@ -50,7 +50,7 @@ policy:
   chunk_size: 10
   n_action_steps: 5     # receding horizon: execute half the chunk, then re-plan from the new observation
   num_steps: 5          # Euler steps per chunk (halves eval cost; BC chunks are near-deterministic)
-  d_model: 128          # 64: 39/50 unfiltered success, 128: 42/50 (same data, seeds 1000-1049)
+  d_model: 64
   n_layers: 3
   max_tokens: 8         # instruction tokens kept: enough to tell the scenarios apart
   image_size: 48        # cameras are resized for the CNN encoder
