@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -53,6 +54,12 @@ class SafetyConfig:
         for i, spec in enumerate([*self.barriers, *self.terms]):
             if "type" not in spec:
                 raise ConfigError(f"safety: plugin spec #{i} {spec!r} needs a 'type' (see `barrierflow plugins`)")
+
+    def build_as(self, method: Literal["cbf_fm", "e2e_cbf"], kinematics: Kinematics, fps: int) -> Any:
+        """This section's barriers and settings as the ``method`` plugin (E2E-CBF filters at the control
+        period ``1 / fps``): one recipe, either filter (evaluation's modes, filtered collection)."""
+        dt = 1.0 / fps if method == "e2e_cbf" else self.dt
+        return dataclasses.replace(self, method=method, dt=dt).build(kinematics)
 
     def build(self, kinematics: Kinematics) -> Any:
         """The configured safety plugin (a CBFFM sampler callback or an E2ECBF filter), or None.

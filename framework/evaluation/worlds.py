@@ -8,7 +8,6 @@ world (e.g. a point-mass maze) adds a builder to :data:`WORLD_BUILDERS`, keyed b
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -44,9 +43,9 @@ def build_safety(recipe: Recipe, kinematics: Any, mode: str) -> Safety:
         raise ValueError(f"mode={mode!r}: unknown safety mode; expected one of {list(MODES)}")
     cbf = e2e = None
     if "cbf_fm" in mode:
-        cbf = dataclasses.replace(recipe.safety, method="cbf_fm").build(kinematics)
+        cbf = recipe.safety.build_as("cbf_fm", kinematics, recipe.env.fps)
     if "e2e" in mode:
-        e2e = dataclasses.replace(recipe.safety, method="e2e_cbf", dt=1.0 / recipe.env.fps).build(kinematics)
+        e2e = recipe.safety.build_as("e2e_cbf", kinematics, recipe.env.fps)
     return Safety([cbf] if cbf is not None else [], e2e)
 
 

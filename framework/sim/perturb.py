@@ -51,18 +51,16 @@ class ChunkFilter:
     def __call__(self, command: np.ndarray, offset: np.ndarray | None, expert: Any, measured: np.ndarray) -> np.ndarray:
         """The executed command: the next of the filtered chunk, planned from ``measured`` when the queue is empty."""
         from barrierflow.flow import Sampler
+        from barrierflow.flow.synthetic import concentrated_velocity
 
         if not self.queue:
             target = np.concatenate([command[None], upcoming_commands(expert, self.horizon - 1)])
             if offset is not None:
                 target[:, : offset.shape[0]] += offset
             x1 = torch.as_tensor(target)[None]
-
-            def flow(z: torch.Tensor, tau: torch.Tensor, condition: Any) -> torch.Tensor:
-                return (x1 - z) / (1.0 - tau.view(-1, 1, 1)).clamp_min(1e-3)
-
             state = torch.as_tensor(measured, dtype=torch.float64)[None]
-            chunk, _ = Sampler(flow, self.steps, callbacks=[self.callback]).sample(z0=x1.clone(), robot_state=state)
+            sampler = Sampler(concentrated_velocity, self.steps, callbacks=[self.callback])
+            chunk, _ = sampler.sample(z0=x1.clone(), condition=x1, robot_state=state)
             self.queue = list(chunk[0, : self.execute].numpy())
         return self.queue.pop(0)
 
@@ -149,9 +147,9 @@ class Perturbation:
         if self._kinematics is None:
             self._kinematics = filter_kinematics(recipe.env.robot, list(recipe.safety.barriers))
         if self.kind == "e2e_cbf":  # fresh per episode: the filter keeps no state between them
-            return dataclasses.replace(recipe.safety, method="e2e_cbf", dt=1.0 / recipe.env.fps).build(self._kinematics)
+            return recipe.safety.build_as("e2e_cbf", self._kinematics, recipe.env.fps)
         if expert is None:
             raise ValueError("dataset.filter='cbf_fm': for_episode needs the expert (its upcoming commands)")
         pol = recipe.policy
-        callback = dataclasses.replace(recipe.safety, method="cbf_fm").build(self._kinematics)
+        callback = recipe.safety.build_as("cbf_fm", self._kinematics, recipe.env.fps)
         return ChunkFilter(callback, pol.chunk_size, pol.n_action_steps or pol.chunk_size, pol.num_steps)

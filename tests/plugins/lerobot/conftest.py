@@ -18,6 +18,22 @@ from lerobot_plugin_data import CAMERAS, CHUNK, REST, TARGET, ZONE, make_stats
 from barrierflow.policies.lerobot import make_byte_tokenizer, make_processors, make_tiny_policy, save_lerobot_policy
 
 
+@pytest.fixture()
+def spy(monkeypatch):
+    """Keep the policy lerobot-eval / lerobot-rollout loads, to read its safety report after the run."""
+    from lerobot_policy_barrierflow.modeling_barrierflow_safe import BarrierflowSafePolicy
+
+    loaded = []
+    original = BarrierflowSafePolicy.from_pretrained.__func__
+
+    def from_pretrained(cls, *args, **kwargs):
+        loaded.append(original(cls, *args, **kwargs))
+        return loaded[-1]
+
+    monkeypatch.setattr(BarrierflowSafePolicy, "from_pretrained", classmethod(from_pretrained))
+    return loaded
+
+
 @pytest.fixture(scope="session")
 def tokenizer():
     return make_byte_tokenizer()

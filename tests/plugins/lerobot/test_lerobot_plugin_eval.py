@@ -46,22 +46,6 @@ def _mujoco_h(log: dict) -> list[np.ndarray]:
     return out
 
 
-@pytest.fixture()
-def spy(monkeypatch):
-    """Keep the policy lerobot-eval loads, to read its safety report after the run."""
-    from lerobot_policy_barrierflow.modeling_barrierflow_safe import BarrierflowSafePolicy
-
-    loaded = []
-    original = BarrierflowSafePolicy.from_pretrained.__func__
-
-    def from_pretrained(cls, *args, **kwargs):
-        loaded.append(original(cls, *args, **kwargs))
-        return loaded[-1]
-
-    monkeypatch.setattr(BarrierflowSafePolicy, "from_pretrained", classmethod(from_pretrained))
-    return loaded
-
-
 def test_eval_keeps_the_arm_out_where_the_unfiltered_policy_enters(monkeypatch, tmp_path, safe_dir, spy):
     free_log, _ = _eval(
         monkeypatch, safe_dir, tmp_path, "free", 1, "--policy.safety.cbf_fm=false", "--policy.safety.e2e=false"

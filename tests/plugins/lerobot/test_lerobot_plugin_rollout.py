@@ -11,7 +11,6 @@ import json
 import sys
 
 import numpy as np
-import pytest
 from lerobot_plugin_data import CAMERA_CLI, ZONE
 
 
@@ -27,22 +26,6 @@ def _rollout(monkeypatch, policy_dir, log_path, *extra):
     lerobot_rollout.main()
     log = json.loads(log_path.read_text())
     return np.array([step["sphere_0"] for step in log["h"]]), log
-
-
-@pytest.fixture()
-def spy(monkeypatch):
-    """Keep the policy lerobot-rollout loads, to read its safety report after the run."""
-    from lerobot_policy_barrierflow.modeling_barrierflow_safe import BarrierflowSafePolicy
-
-    loaded = []
-    original = BarrierflowSafePolicy.from_pretrained.__func__
-
-    def from_pretrained(cls, *args, **kwargs):
-        loaded.append(original(cls, *args, **kwargs))
-        return loaded[-1]
-
-    monkeypatch.setattr(BarrierflowSafePolicy, "from_pretrained", classmethod(from_pretrained))
-    return loaded
 
 
 def test_rollout_keeps_the_arm_out_where_the_unfiltered_policy_enters(monkeypatch, tmp_path, safe_dir, spy):
