@@ -1,7 +1,30 @@
-"""Suite-wide setup: headless MuJoCo rendering and offline Hugging Face before any import."""
+"""Suite-wide setup: headless MuJoCo rendering and offline Hugging Face before any import, and a
+third-party distribution's entry points installed for one test."""
 
 import os
+from pathlib import Path
+
+import pytest
 
 # MuJoCo picks its GL backend at first import, which any test module may trigger.
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+
+@pytest.fixture
+def install_entry_points(tmp_path, monkeypatch):
+    """Install, for one test, a distribution declaring ``barrierflow.policies`` entry points
+    (``{name: "module:attribute"}``), as a third-party package's pyproject.toml would; returns
+    its site folder, where the test may write the modules they name."""
+
+    def install(entries: dict[str, str]) -> Path:
+        site = tmp_path / "site"
+        info = site / "third_party_policies-0.1.dist-info"
+        info.mkdir(parents=True)
+        (info / "METADATA").write_text("Metadata-Version: 2.1\nName: third-party-policies\nVersion: 0.1\n")
+        lines = "".join(f"{name} = {target}\n" for name, target in entries.items())
+        (info / "entry_points.txt").write_text(f"[barrierflow.policies]\n{lines}")
+        monkeypatch.syspath_prepend(str(site))
+        return site
+
+    return install

@@ -1,5 +1,6 @@
-"""Policies the Sampler accepts, one folder a type (``native``, ``lerobot`` for π0/π0.5/SmolVLA,
-``planner``), each registered through :mod:`barrierflow.config.policy`.
+"""Policies the Sampler accepts, one folder a type (``native``, ``pi0``, ``pi05``, ``smolvla``,
+``planner``), each registered through :mod:`barrierflow.config.policy`; the LeRobot types share
+``lerobot/`` (adapter base, loading, processors, tiny variants).
 
 Attributes are imported on first use, so reading a policy's config never imports a model.
 """

@@ -1,5 +1,6 @@
 """The package's layering, checked on the source: the core never imports the plugins, training
-never imports the policies, and a built wheel carries the recipes."""
+never imports the policies, the shared LeRobot base never imports a policy type's folder, and a
+built wheel carries the recipes."""
 
 from __future__ import annotations
 
@@ -63,6 +64,15 @@ def test_training_never_imports_policies():
     """Bug caught: training/lerobot_data.py imported barrierflow.policies.lerobot to build a module;
     the policy registry (barrierflow.config.policy) builds it now."""
     assert _offenders(CORE / "training", "barrierflow.policies") == []
+
+
+def test_the_lerobot_base_never_imports_a_policy_type():
+    """The base the LeRobot types share (policies/lerobot/) reaches a type's folder only through the
+    registry (its config's ``adapter``), so a new LeRobot type is one folder and one entry point."""
+    policies = CORE / "policies"
+    types = [d.name for d in policies.iterdir() if (d / "__init__.py").is_file() and d.name != "lerobot"]
+    assert "smolvla" in types
+    assert [o for name in types for o in _offenders(policies / "lerobot", f"barrierflow.policies.{name}")] == []
 
 
 @pytest.mark.slow

@@ -35,20 +35,26 @@ def load_toy(config: ToyConfig, checkpoint, pretrained=None) -> str:
     return f"policy from {checkpoint}"
 
 
-@pytest.fixture
-def toy():
+TOY = PolicyType("toy", ToyConfig, "test_policy_registry:build_toy", "test_policy_registry:load_toy")
+
+
+@pytest.fixture(params=["entry_point", "in_process"])
+def toy(request, install_entry_points):
+    """The toy type, declared as a third-party package's entry point or by register_policy."""
     from barrierflow.config.policy import unregister_policy
 
-    registered = register_policy(PolicyType("toy", ToyConfig, "test_policy_registry:build_toy",
-                                            "test_policy_registry:load_toy"))
-    yield registered
+    if request.param == "entry_point":
+        install_entry_points({"toy": "test_policy_registry:TOY"})
+        yield TOY
+        return
+    yield register_policy(TOY)
     unregister_policy("toy")
 
 
 def test_builtin_types_are_entry_points():
     assert {"native", "pi0", "pi05", "smolvla", "planner"} <= set(policy_types())
     configs = {name: policy_type(name).config.__name__ for name in ("native", "pi0", "smolvla", "planner")}
-    assert configs == {"native": "NativeConfig", "pi0": "LeRobotConfig", "smolvla": "LeRobotConfig",
+    assert configs == {"native": "NativeConfig", "pi0": "PI0Config", "smolvla": "SmolVLAConfig",
                        "planner": "PlannerConfig"}
 
 
@@ -73,7 +79,7 @@ def test_former_flat_configs_load_and_pi0_ignores_native_fields():
     n_heads=4 refused a π0 recipe). A run config written by that flat config still loads, to
     the same typed config as today's recipe."""
     pi0 = load_recipe("so101_pick_place", ["policy.type=pi0", "policy.d_model=33"]).policy
-    assert type(pi0).__name__ == "LeRobotConfig" and not hasattr(pi0, "d_model")
+    assert type(pi0).__name__ == "PI0Config" and not hasattr(pi0, "d_model")
     with pytest.raises(ConfigError, match="divisible by n_heads"):
         load_recipe("so101_pick_place", ["policy.d_model=33"])
     recipe = load_recipe("so101_pick_place")
@@ -84,10 +90,13 @@ def test_former_flat_configs_load_and_pi0_ignores_native_fields():
 
 
 def test_a_policy_registered_from_outside_trains_and_loads(toy, tmp_path):
-    """A new policy is one config class and one registration: recipes type it, fit builds its
-    module and eval loads it through the registry, with no barrierflow code naming it."""
+    """A new policy is one config class and one registration (an entry point of its package, or
+    register_policy): recipes type it, fit builds its module and eval loads it through the
+    registry, with no barrierflow code naming it."""
     from barrierflow.evaluation.runner import load_policy
     from barrierflow.training.fit import build_module
+
+    assert "toy" in policy_types() and policy_type("toy") == TOY
 
     recipe = load_recipe("so101_pick_place", ["policy.type=toy", "policy.width=7"])
     assert isinstance(recipe.policy, ToyConfig) and recipe.policy.width == 7

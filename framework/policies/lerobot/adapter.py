@@ -1,20 +1,32 @@
-"""LeRobot π0 / π0.5 / SmolVLA as a :class:`barrierflow.flow.FlowPolicy`.
+"""The base of every LeRobot flow policy adapter (π0, π0.5, SmolVLA, …) as a
+:class:`barrierflow.flow.FlowPolicy`, and the lookup of a type's adapter through the registry.
 
 ``condition`` runs LeRobot's pre-processor and builds the prefix KV cache once;
 ``velocity`` calls the policy's own ``denoise_step`` (LeRobot time ``t = 1 − τ``,
 velocity ``noise − actions``, flipped by :func:`barrierflow.flow.flip_time`). The loop
 is barrierflow's :class:`~barrierflow.flow.Sampler`, so safety callbacks apply unchanged.
+Each type's ``modeling.py`` subclasses :class:`LeRobotFlowPolicy` with what differs: its prefix
+pass, its step-count field and how its LeRobot model (or a tiny variant of it) is built.
 """
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import torch
 
+from barrierflow.config.policy import policy_type, policy_types
 from barrierflow.flow import ActionSpace, Sampler, SamplerCallback, SampleTrace, flip_time
+from barrierflow.policies.lerobot.config import LeRobotConfig
+
+if TYPE_CHECKING:
+    from torch import nn
+
+    from barrierflow.policies.lerobot.tiny import TinySpec
 
 OBS_LANGUAGE_TOKENS = "observation.language.tokens"
 
@@ -30,7 +42,13 @@ class PrefixCondition:
 
 
 class LeRobotFlowPolicy:
-    """Base adapter: pre-processing, time flip, sampling helpers; subclasses build the prefix."""
+    """Base adapter: pre-processing, time flip, sampling helpers; subclasses build the prefix.
+
+    ``steps_field`` names the LeRobot config field holding the number of denoising steps;
+    ``tiny_backbone_dir`` says whether a tiny variant writes its backbone to ``vlm_dir``."""
+
+    steps_field: ClassVar[str]
+    tiny_backbone_dir: ClassVar[bool] = False
 
     def __init__(
         self,
@@ -50,7 +68,7 @@ class LeRobotFlowPolicy:
     @property
     def num_steps(self) -> int:
         """The policy's own number of denoising steps."""
-        return int(self.policy.config.num_inference_steps)
+        return int(getattr(self.policy.config, self.steps_field))
 
     @property
     def device(self) -> torch.device:
@@ -121,7 +139,34 @@ class LeRobotFlowPolicy:
         )
         return self.action_space.to_physical(chunk), trace
 
-    # --- per-policy parts --------------------------------------------------------------
+    # --- per-type parts ----------------------------------------------------------------
+    @classmethod
+    def lerobot_fields(cls, config: LeRobotConfig) -> dict[str, Any]:
+        """LeRobot config fields this type takes from ``config`` beyond those every type takes."""
+        return {}
+
+    @classmethod
+    def tiny_fields(cls, spec: TinySpec, vlm_dir: str | Path | None) -> dict[str, Any]:
+        """LeRobot config fields of a tiny variant of ``spec``'s sizes."""
+        raise ValueError(f"{cls.__name__}: this policy type has no tiny variant")
+
+    @classmethod
+    def build(cls, config: Any, spec: TinySpec | None = None) -> nn.Module:
+        """LeRobot's policy class for ``config``, instantiated; ``spec`` (a tiny variant's sizes) is
+        for types whose sizes are no config fields (π0, π0.5: :mod:`~barrierflow.policies.lerobot.paligemma`)."""
+        from lerobot.policies.factory import get_policy_class
+
+        return get_policy_class(config.type)(config)
+
+    @classmethod
+    def prepare_config(cls, config: Any, directory: Path, spec: TinySpec | None) -> None:
+        """Adjust LeRobot's config read from ``directory`` before its model is built."""
+
+    @classmethod
+    def save_tiny_backbone(cls, policy: Any, directory: Path) -> dict[str, Any]:
+        """Copy what a tiny variant needs beside its weights; returns entries of its marker."""
+        return {}
+
     def _prefix(self, batch: dict[str, Any]) -> PrefixCondition:
         raise NotImplementedError
 
@@ -142,86 +187,15 @@ class LeRobotFlowPolicy:
         return f"{type(self).__name__}(chunk_shape={self.chunk_shape}, {self.action_space})"
 
 
-def _paligemma_prefix(
-    model: Any, images: Any, img_masks: Any, tokens: Any, masks: Any
-) -> tuple[Any, Any]:
-    """The prefix pass of π0/π0.5's ``sample_actions`` (which exposes no method for it alone)."""
-    from lerobot.policies.common.vla_utils import make_att_2d_masks, prepare_attention_masks_4d
-
-    embs, pad_masks, att_masks = model.embed_prefix(images, img_masks, tokens, masks)
-    att_4d = prepare_attention_masks_4d(make_att_2d_masks(pad_masks, att_masks))
-    position_ids = torch.cumsum(pad_masks, dim=1) - 1
-    model.paligemma_with_expert.paligemma.model.language_model.config._attn_implementation = "eager"
-    _, past_key_values = model.paligemma_with_expert.forward(
-        attention_mask=att_4d,
-        position_ids=position_ids,
-        past_key_values=None,
-        inputs_embeds=[embs, None],
-        use_cache=True,
-    )
-    return pad_masks, past_key_values
+def lerobot_types() -> list[str]:
+    """The registered policy types that are LeRobot flow policies (their config a LeRobotConfig)."""
+    return [name for name in policy_types() if issubclass(policy_type(name).config, LeRobotConfig)]
 
 
-class PI0FlowPolicy(LeRobotFlowPolicy):
-    """π0: images + language in the prefix, state in the suffix (``denoise_step(state, …)``)."""
-
-    def _prefix(self, batch: dict[str, Any]) -> PrefixCondition:
-        images, img_masks = self.policy._preprocess_images(batch)
-        tokens, masks = batch[OBS_LANGUAGE_TOKENS], batch["observation.language.attention_mask"]
-        pad_masks, cache = _paligemma_prefix(self.policy.model, images, img_masks, tokens, masks)
-        return PrefixCondition(
-            pad_masks, cache, state=self.policy.prepare_state(batch), batch=batch
-        )
-
-
-class PI05FlowPolicy(LeRobotFlowPolicy):
-    """π0.5: the state is tokenised into the prompt; ``denoise_step`` takes no state."""
-
-    def _prefix(self, batch: dict[str, Any]) -> PrefixCondition:
-        images, img_masks = self.policy._preprocess_images(batch)
-        tokens, masks = batch[OBS_LANGUAGE_TOKENS], batch["observation.language.attention_mask"]
-        pad_masks, cache = _paligemma_prefix(self.policy.model, images, img_masks, tokens, masks)
-        return PrefixCondition(pad_masks, cache, batch=batch)
-
-
-class SmolVLAFlowPolicy(LeRobotFlowPolicy):
-    """SmolVLA: state in the prefix; ``denoise_step`` crops the cache back to the prefix itself."""
-
-    def __init__(self, policy: Any, *args: Any, **kwargs: Any) -> None:
-        if policy.config.adapt_to_pi_aloha:
-            raise ValueError(
-                "SmolVLA with adapt_to_pi_aloha=True post-processes actions non-linearly; "
-                "barrierflow's affine ActionSpace cannot represent it"
-            )
-        super().__init__(policy, *args, **kwargs)
-
-    @property
-    def num_steps(self) -> int:
-        return int(self.policy.config.num_steps)
-
-    def _prefix(self, batch: dict[str, Any]) -> PrefixCondition:
-        from lerobot.policies.common.vla_utils import make_att_2d_masks
-
-        policy, model = self.policy, self.policy.model
-        images, img_masks = policy.prepare_images(batch)
-        state = policy.prepare_state(batch)
-        tokens, masks = batch[OBS_LANGUAGE_TOKENS], batch["observation.language.attention_mask"]
-        embs, pad_masks, att_masks = model.embed_prefix(
-            images, img_masks, tokens, masks, state=state
-        )
-        _, cache = model.vlm_with_expert.forward(
-            attention_mask=make_att_2d_masks(pad_masks, att_masks),
-            position_ids=torch.cumsum(pad_masks, dim=1) - 1,
-            past_key_values=None,
-            inputs_embeds=[embs, None],
-            use_cache=policy.config.use_cache,
-        )
-        return PrefixCondition(pad_masks, cache, batch=batch)
-
-
-
-ADAPTERS: dict[str, type[LeRobotFlowPolicy]] = {
-    "pi0": PI0FlowPolicy,
-    "pi05": PI05FlowPolicy,
-    "smolvla": SmolVLAFlowPolicy,
-}
+def adapter_class(kind: Any, where: str) -> type[LeRobotFlowPolicy]:
+    """The adapter of the registered LeRobot type ``kind``; else a ValueError prefixed by ``where``."""
+    kinds = lerobot_types()
+    if kind not in kinds:
+        raise ValueError(f"{where}: type={kind!r} is not a registered LeRobot policy type; expected one of {kinds}")
+    module, _, name = policy_type(kind).config.adapter.partition(":")
+    return getattr(importlib.import_module(module), name)

@@ -1,11 +1,11 @@
-"""``from_lerobot``: a LeRobot π0 / π0.5 / SmolVLA (object or directory) as a FlowPolicy."""
+"""``from_lerobot``: a LeRobot flow policy (π0, π0.5, SmolVLA, …; object or directory) as a FlowPolicy."""
 
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Any
 
-from barrierflow.policies.lerobot.adapter import ADAPTERS, LeRobotFlowPolicy
+from barrierflow.policies.lerobot.adapter import LeRobotFlowPolicy, adapter_class
 from barrierflow.policies.lerobot.loading import (
     load_lerobot_policy,
     resolve_pretrained,
@@ -24,8 +24,8 @@ def from_lerobot(
     postprocessor: Any = None,
     device: str = "cpu",
 ) -> LeRobotFlowPolicy:
-    """Wrap ``policy`` (a ``PI0Policy``/``PI05Policy``/``SmolVLAPolicy``, a local directory or a
-    hub id) for barrierflow's Sampler.
+    """Wrap ``policy`` (a ``PI0Policy``/``PI05Policy``/``SmolVLAPolicy`` or any registered LeRobot
+    type's, a local directory or a hub id) for barrierflow's Sampler, through its type's adapter.
 
     Normalisation comes from ``preprocessor``/``postprocessor`` when given, else LeRobot's
     processors are built from ``stats`` / ``dataset_meta.stats`` or loaded from the
@@ -39,12 +39,7 @@ def from_lerobot(
         policy = load_lerobot_policy(directory, device=device)
         tokenizer = tokenizer if tokenizer is not None else saved_tokenizer(directory)
     kind = getattr(getattr(policy, "config", None), "type", None)
-    if kind not in ADAPTERS:
-        raise ValueError(
-            f"policy: expected a LeRobot policy of type {sorted(ADAPTERS)}, "
-            f"got {type(policy).__name__}"
-            f" (type={kind!r})"
-        )
+    adapter = adapter_class(kind, f"policy ({type(policy).__name__})")
     if (preprocessor is None) != (postprocessor is None):
         raise ValueError("pass both preprocessor= and postprocessor= (LeRobot's pair) or neither")
     if preprocessor is None:
@@ -57,9 +52,7 @@ def from_lerobot(
                 f"building LeRobot's {kind} processors failed ({err}); offline, pass tokenizer= "
                 "(a tokenizer object, e.g. AutoTokenizer.from_pretrained(LOCAL_DIR))"
             ) from err
-    return ADAPTERS[kind](
-        policy, action_space_of(policy, postprocessor), preprocessor, postprocessor
-    )
+    return adapter(policy, action_space_of(policy, postprocessor), preprocessor, postprocessor)
 
 
 def load_flow_policy(config: Any, checkpoint: str | Path, pretrained: str | Path | None = None) -> LeRobotFlowPolicy:

@@ -15,7 +15,8 @@ from typing import Any
 
 import torch
 
-from barrierflow.policies.lerobot.tiny import KINDS, build_policy, tiny_spec_of, write_tiny_marker
+from barrierflow.policies.lerobot.adapter import adapter_class
+from barrierflow.policies.lerobot.tiny import build_policy, tiny_spec_of, write_tiny_marker
 
 WEIGHTS_FILE = "model.safetensors"
 TOKENIZER_DIR = "tokenizer"
@@ -104,7 +105,7 @@ def load_lerobot_policy(
     revision: str | None = None,
     overrides: Mapping[str, Any] | None = None,
 ) -> Any:
-    """Build π0 / π0.5 / SmolVLA from ``config.json``; load ``model.safetensors``, verified."""
+    """Build a LeRobot flow policy (π0, π0.5, SmolVLA, …) from ``config.json``; load ``model.safetensors``, verified."""
     from lerobot.configs.policies import PreTrainedConfig
     from safetensors.torch import load_file
 
@@ -112,18 +113,14 @@ def load_lerobot_policy(
     config = PreTrainedConfig.from_pretrained(str(directory))
     if type is not None and config.type != type:
         raise ValueError(f"{directory}: config.json says type={config.type!r}, expected {type!r}")
-    if config.type not in KINDS:
-        raise ValueError(f"{directory}: type={config.type!r}; barrierflow adapts {KINDS}")
+    adapter = adapter_class(config.type, str(directory))
     for key, value in (overrides or {}).items():  # e.g. chunk_size, train_expert_only
         if not hasattr(config, key):
             raise ValueError(f"overrides: {type(config).__name__} has no field {key!r}")
         setattr(config, key, value)
     config.device = device
     spec = tiny_spec_of(directory)
-    if config.type == "smolvla":
-        if spec is not None:
-            config.vlm_model_name = str(directory / "vlm")
-        config.load_vlm_weights = False  # every weight comes from model.safetensors
+    adapter.prepare_config(config, directory, spec)
     weights = directory / WEIGHTS_FILE
     if not weights.is_file():
         raise FileNotFoundError(f"{directory}: no {WEIGHTS_FILE} (safetensors only; never pickles)")

@@ -1,4 +1,4 @@
-"""Fine-tuning LeRobot policies through barrierflow's Trainer (``policy: pi0 | pi05 | smolvla``).
+"""Fine-tuning LeRobot flow policies through barrierflow's Trainer (``policy: pi0 | pi05 | smolvla | …``).
 
 ``training_step`` runs LeRobot's pre-processor (normalisation, tokenisation) on the
 collated LeRobotDataset batch and returns the policy's own flow-matching ``forward`` loss.
@@ -22,7 +22,7 @@ from typing import Any
 
 import torch
 
-from barrierflow.policies.lerobot.adapter import ADAPTERS, LeRobotFlowPolicy
+from barrierflow.policies.lerobot.adapter import LeRobotFlowPolicy, adapter_class
 from barrierflow.policies.lerobot.loading import (
     load_lerobot_policy,
     resolve_pretrained,
@@ -30,7 +30,7 @@ from barrierflow.policies.lerobot.loading import (
     saved_tokenizer,
 )
 from barrierflow.policies.lerobot.processors import action_space_of, make_processors
-from barrierflow.policies.lerobot.tiny import TinySpec, make_tiny_policy
+from barrierflow.policies.lerobot.tiny import TinySpec, build_policy, make_tiny_policy
 from barrierflow.policies.lerobot.tokenizer import make_byte_tokenizer
 from barrierflow.training import PolicyModule
 
@@ -74,7 +74,7 @@ class LeRobotPolicyModule(PolicyModule):
         """The policy for the Sampler (shares this module's weights and processors)."""
         if self._flow is None:
             space = action_space_of(self.policy, self.postprocessor)
-            cls = ADAPTERS[self.policy.config.type]
+            cls = adapter_class(self.policy.config.type, "policy")
             self._flow = cls(self.policy, space, self.preprocessor, self.postprocessor)
         return self._flow
 
@@ -106,19 +106,18 @@ def _features(dataset_meta: Any) -> tuple[dict[str, Any], dict[str, Any]]:
     return inputs, outputs
 
 
-def _lerobot_fields(pc: Any, kind: str, from_scratch: bool) -> dict[str, Any]:
+def _lerobot_fields(pc: Any, adapter: type[LeRobotFlowPolicy], from_scratch: bool) -> dict[str, Any]:
     from lerobot.configs import NormalizationMode
 
     chunk = int(pc.chunk_size)
     fields: dict[str, Any] = {
         "chunk_size": chunk,
         "n_action_steps": int(getattr(pc, "n_action_steps", None) or chunk),
-        ("num_steps" if kind == "smolvla" else "num_inference_steps"): int(pc.num_steps),
+        adapter.steps_field: int(pc.num_steps),
         "freeze_vision_encoder": bool(pc.freeze_vision_encoder),
         "train_expert_only": bool(pc.train_expert_only),
+        **adapter.lerobot_fields(pc),
     }
-    if kind != "smolvla":
-        fields["dtype"] = pc.dtype
     for name in ("max_action_dim", "max_state_dim"):
         if getattr(pc, name, None) is not None:
             fields[name] = int(getattr(pc, name))
@@ -135,8 +134,7 @@ def _lerobot_fields(pc: Any, kind: str, from_scratch: bool) -> dict[str, Any]:
 def build_policy_module(policy_config: Any, dataset_meta: Any) -> LeRobotPolicyModule:
     """A trainable :class:`LeRobotPolicyModule` for ``policy_config`` on ``dataset_meta``'s data."""
     kind = policy_config.type
-    if kind not in ADAPTERS:
-        raise ValueError(f"policy.type={kind!r}: the LeRobot adapters build {sorted(ADAPTERS)}")
+    adapter = adapter_class(kind, "policy")
     overrides = dict(getattr(policy_config, "overrides", None) or {})
     tiny = overrides.pop("tiny", None)
     pretrained = getattr(policy_config, "pretrained_path", None)
@@ -145,7 +143,7 @@ def build_policy_module(policy_config: Any, dataset_meta: Any) -> LeRobotPolicyM
         raise ValueError(
             f"dataset: no 'action' feature (features: {sorted(dataset_meta.features)})"
         )
-    fields = {**_lerobot_fields(policy_config, kind, pretrained is None), **overrides}
+    fields = {**_lerobot_fields(policy_config, adapter, pretrained is None), **overrides}
     fields.update(input_features=inputs, output_features=outputs)
     tokenizer = None
     if getattr(policy_config, "tokenizer_path", None):
@@ -158,17 +156,15 @@ def build_policy_module(policy_config: Any, dataset_meta: Any) -> LeRobotPolicyM
         tokenizer = tokenizer if tokenizer is not None else saved_tokenizer(directory)
     elif tiny:
         spec = TinySpec(**tiny) if isinstance(tiny, dict) else TinySpec()
-        if kind == "smolvla" and "vlm_model_name" not in fields:
-            fields["vlm_dir"] = tempfile.mkdtemp(prefix="barrierflow_tiny_vlm_")
-        fields.setdefault("num_steps", fields.pop("num_inference_steps", 10))
+        vlm_dir = tempfile.mkdtemp(prefix="barrierflow_tiny_vlm_") if adapter.tiny_backbone_dir else None
+        steps = fields.pop(adapter.steps_field)
         policy = make_tiny_policy(
-            kind, outputs["action"].shape[0], 0, fields.pop("chunk_size"), spec=spec, **fields
+            kind, outputs["action"].shape[0], 0, fields.pop("chunk_size"), spec=spec, num_steps=steps,
+            vlm_dir=vlm_dir, **fields,
         )
         tokenizer = tokenizer if tokenizer is not None else make_byte_tokenizer()
     else:
         from lerobot.policies.factory import make_policy_config
-
-        from barrierflow.policies.lerobot.tiny import build_policy
 
         policy = build_policy(make_policy_config(kind, device="cpu", **fields))
     pre, post = make_processors(policy, dict(dataset_meta.stats), tokenizer)

@@ -40,11 +40,16 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from safetensors.torch import load_file, save_file
 
 from barrierflow.flow import ActionSpace
+from barrierflow.flow.action_space import inverse_affine
 from barrierflow.kinematics import ChainKinematics
-from barrierflow.policies.lerobot import action_space_of, load_lerobot_policy, make_processors, save_lerobot_policy
-from barrierflow.policies.lerobot.adapter import ADAPTERS
+from barrierflow.policies.lerobot import (
+    action_space_of,
+    adapter_class,
+    load_lerobot_policy,
+    make_processors,
+    save_lerobot_policy,
+)
 from barrierflow.policies.lerobot.loading import resolve_pretrained, saved_tokenizer
-from barrierflow.policies.lerobot.processors import inverse_affine
 from barrierflow.sim.robots import ROBOTS
 from lerobot_policy_barrierflow.configuration_barrierflow_safe import POLICY_TYPE, BarrierflowSafeConfig, SafetySection
 
@@ -115,9 +120,7 @@ class BarrierflowSafePolicy(PreTrainedPolicy):
         if base is None:
             directory = _resolve_base(config)
             base = load_lerobot_policy(directory, device=config.device or "cpu")
-        kind = getattr(base.config, "type", None)
-        if kind not in ADAPTERS:
-            raise ValueError(f"policy.base_path: a {kind!r} checkpoint; {POLICY_TYPE} wraps {sorted(ADAPTERS)}")
+        adapter = adapter_class(getattr(base.config, "type", None), f"policy.base_path ({POLICY_TYPE} wraps it)")
         self.base = base
         self._sync_config(base.config)
         robot = ROBOTS[config.safety.robot]
@@ -147,7 +150,7 @@ class BarrierflowSafePolicy(PreTrainedPolicy):
         )
         self.cbf = config.safety.as_safety_config("cbf_fm").build(self.kinematics) if config.safety.cbf_fm else None
         self.e2e = config.safety.as_safety_config("e2e_cbf").build(self.kinematics) if config.safety.e2e else None
-        self.flow = ADAPTERS[kind](base, self.action_space)
+        self.flow = adapter(base, self.action_space)
         self._source_dir: Path | None = None
         self.last_trace = None
         self._reset_report()

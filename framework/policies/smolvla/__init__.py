@@ -1,0 +1,1 @@
+"""LeRobot's SmolVLA (``policy: smolvla``): its config and registration, and its modeling adapter."""
