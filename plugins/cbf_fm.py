@@ -125,6 +125,7 @@ class CBFFM(SamplerCallback):
                 vmax=None if self.box is None else self.box.vmax,
                 relax_weight=relax_weight,
                 smooth_correction=self.smoothing is not None and self.smoothing.of == "correction",
+                anchor_correction=self.smoothing is not None and self.smoothing.anchor,
             )
         self._scratch_key = f"CBFFM@{id(self):x}"
 

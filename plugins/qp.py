@@ -5,7 +5,10 @@ With y = z + (v + δ)Δτ the QP is, per sample,
     min_y  ‖y − y0‖² / (2Δτ²) + λ ‖D y‖²   s.t.  aᵀy ≥ b,   vmin ≤ D y ≤ vmax,
 
 where y0 = z + vΔτ; with ``smooth_correction`` the smoothing acts on the correction
-instead, λ ‖D (y − y0)‖², so an inactive barrier leaves the policy's chunk untouched.
+instead, λ ‖D (y − y0)‖², so an inactive barrier leaves the policy's chunk untouched, and with
+``anchor_correction`` D also holds the correction's first difference from zero, δ₀/dt (the robot
+is where it is: a correction ramps up from the current state instead of shifting the whole chunk,
+first waypoint included, to where the servos cannot follow).
 Writing each joint's trajectory through its start and its
 finite-difference velocities, y_j = o_j + T w_j (w_j = [y_1 or u_0, u_1 … u_{H−1}]),
 the box becomes simple bounds on w and the smoothing a diagonal cost, joints decouple,
@@ -73,14 +76,15 @@ def project_halfspace(y0: torch.Tensor, a: torch.Tensor, b: torch.Tensor, eps: f
 def _structure(horizon: int, dt: float, dtau: float, weight: float, anchored: bool, smooth_first: bool = False):
     """T (y = o + T w), the Hessian P = TᵀT/Δτ² + 2λ S in w and its inverse, cached.
 
-    ``smooth_first``: the smoothing also covers w₀, the first velocity from the robot state
-    (anchored correction smoothing: a correction ramps up from the state instead of jumping)."""
+    ``smooth_first``: the smoothing also covers w₀ — the first velocity from the robot state when
+    ``anchored``, else the first waypoint's correction over dt (anchored correction smoothing: a
+    correction ramps up from the state instead of jumping)."""
     idx = np.arange(horizon)
     T = (idx[:, None] >= idx[None, :]).astype(np.float64) * dt
     if not anchored:
         T[:, 0] = 1.0
     S = np.ones(horizon)
-    S[0] = 1.0 if anchored and smooth_first else 0.0
+    S[0] = _first_smoothing(anchored, smooth_first, dt)
     P = T.T @ T / dtau**2 + 2.0 * weight * np.diag(S)
     arrays = T, P, np.linalg.inv(P)
     for array in arrays:  # shared by every solve through the cache: never updated in place
@@ -107,10 +111,12 @@ class ChunkQP:
         max_iter: int = 60,
         tol: float = 1e-10,
         smooth_correction: bool = False,
+        anchor_correction: bool = True,
     ) -> None:
         self.dt = float(dt)
         self.smoothing = float(smoothing)
         self.smooth_correction = bool(smooth_correction)
+        self.smooth_first = self.smooth_correction and bool(anchor_correction)  # δ₀/dt is smoothed too
         # Per-joint velocity bounds (one value or n): fixed at construction, so that one solver can
         # serve concurrent solves; nothing of a solve is kept on the instance.
         self.vmin = None if vmin is None else _frozen(vmin)
@@ -156,7 +162,7 @@ class ChunkQP:
         row_scale = np.where(row_norm > 0, 1.0 / np.where(row_norm > 0, row_norm, 1.0), 1.0)
         a4, bb = a4 * row_scale[..., None, None], bb * row_scale
         anchored = start is not None and self.vmin is not None
-        T, P, P_inv = _structure(H, self.dt, float(dtau), self.smoothing, anchored, self.smooth_correction)
+        T, P, P_inv = _structure(H, self.dt, float(dtau), self.smoothing, anchored, self.smooth_first)
         y0j = _np(y0).transpose(0, 2, 1)  # (B, n, H)
         aj = a4.transpose(0, 1, 3, 2)  # (B, m, n, H)
         offset = _np(start)[:, :, None] if anchored else np.zeros((B, n, 1))
@@ -164,8 +170,9 @@ class ChunkQP:
         if self.smooth_correction and self.smoothing > 0:
             # λ‖D(y − y0)‖² = λ‖S(w − w0)‖² + const: only the linear term changes (w0: y0's velocities).
             c[..., 1:] += 2.0 * self.smoothing * np.diff(y0j, axis=-1) / self.dt
-            if anchored:  # and the first velocity from the robot state
-                c[..., 0] += 2.0 * self.smoothing * (y0j[..., 0] - offset[..., 0]) / self.dt
+            if self.smooth_first:  # and the first velocity from the robot state, or the first waypoint
+                first = (y0j[..., 0] - offset[..., 0]) / self.dt if anchored else y0j[..., 0] / self.dt**2
+                c[..., 0] += 2.0 * self.smoothing * first
         e = aj @ T
         b_w = bb - (aj * offset[:, None]).sum((2, 3))
         lo, hi = self._bounds(n, H, anchored)
@@ -189,7 +196,7 @@ class ChunkQP:
             if act.any():  # the joints' solves with their active bounds held, all joints in one chain
                 sol = _held_bounds(act.reshape(-1, H), np.where(up, hi, lo).reshape(-1, H),
                                    rhs_free.reshape(-1, H, m + 1), self.dt, float(dtau), self.smoothing, anchored,
-                                   self.smooth_correction).reshape(B, n, H, m + 1)
+                                   self.smooth_first).reshape(B, n, H, m + 1)
             else:
                 if sol_free is None:
                     sol_free = P_inv @ rhs_free
@@ -202,7 +209,7 @@ class ChunkQP:
             # directions it barely sees: treat it as incompatible with the box.
             relaxed |= bar & (stiff < soft_weight) & nonsingular
             use = bar & nonsingular
-            reg = np.where(relaxed, soft_weight, 1e-13 * (1 + stiff))
+            reg = np.where(relaxed, soft_weight, 1e-13 * stiff)
             rows_exact = m > 1 and (iteration > self.pdas_iters or primal)
             if m == 1:
                 mu = np.where(use, (b_w - s1) / np.where(use, S[:, :, 0] + reg, 1.0), 0.0)
@@ -257,10 +264,15 @@ class ChunkQP:
         dtau: float,
         start: torch.Tensor | None = None,
         warm_start: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+        pinned: tuple[int, ...] = (),
     ) -> CutRows:
         """An empty set of barrier rows for the QP at y0 (B, H, n): add cutting planes one at a time
-        with :meth:`CutRows.add` and solve with every row so far (:meth:`CutRows.solve`)."""
-        return CutRows(self, y0, dtau, start, warm_start)
+        with :meth:`CutRows.add` and solve with every row so far (:meth:`CutRows.solve`).
+
+        ``pinned``: waypoints held at y0's values (a sampler's inpainted start and goal); box-free only."""
+        if pinned and self.vmin is not None:
+            raise ValueError("ChunkQP.rows(pinned=...): pinned waypoints need a box-free QP")
+        return CutRows(self, y0, dtau, start, warm_start, pinned)
 
     def _finish_subset(self, result: QPResult, moving: np.ndarray, y0, a, b, dtau, start) -> None:
         """Re-solve the still-moving samples from their current active sets; merge in place."""
@@ -325,11 +337,16 @@ class CutRows:
     singular and relaxed rows, the warm-started row activity at the tolerance) are kept, so
     results agree with the dense solve (tests). With a box every solve is the active-set
     iteration over all rows, warm-started from the previous one.
+
+    ``pinned`` waypoints are held at y0's values (equality constraints E_Pᵀy = y0_P): the metric's
+    inverse becomes K_P⁻¹ = K⁻¹ − W G⁻¹ Wᵀ with W = K⁻¹E_P, G = E_PᵀW (p × p), so the smoothing
+    sees the chunk the sampler returns, ends included, and a row's part on them is a constant.
     """
 
     def __init__(self, qp: ChunkQP, y0: torch.Tensor, dtau: float, start: torch.Tensor | None,
-                 warm_start: tuple[np.ndarray, np.ndarray, np.ndarray] | None) -> None:
+                 warm_start: tuple[np.ndarray, np.ndarray, np.ndarray] | None, pinned: tuple[int, ...] = ()) -> None:
         self.qp, self.y0, self.dtau, self.start, self.warm = qp, y0, float(dtau), start, warm_start
+        self.pinned = sorted({i % y0.shape[1] for i in pinned})
         self.a: list[torch.Tensor] = []  # rows as given (B, H, n) and their bounds (B,)
         self.b: list[torch.Tensor] = []
         self._y_free: np.ndarray | None = None  # the box-free solve's state, set up on first use
@@ -338,9 +355,13 @@ class CutRows:
     def _setup(self) -> None:
         """y_free, the tolerance and the row storage of the box-free solve (once per QP)."""
         qp, y = self.qp, _np(self.y0)
-        self._factor = _tridiagonal(y.shape[1], qp.dt, self.dtau, qp.smoothing)
+        self._factor = _tridiagonal(y.shape[1], qp.dt, self.dtau, qp.smoothing, qp.smooth_first)
         chunk_smoothing = qp.smoothing > 0 and not qp.smooth_correction
-        self._y_free = _kinv(self._factor, y) / self.dtau**2 if chunk_smoothing else y
+        self._held = _pin_reach(*(x.tobytes() for x in self._factor), tuple(self.pinned)) if self.pinned else None
+        self._y_free = self._kinv(y) / self.dtau**2 if chunk_smoothing else y
+        if self._held is not None and chunk_smoothing:  # + W G⁻¹ y0_P: the free waypoints' pull to the pins
+            self._y_free += np.einsum("hp,bpn->bhn", self._held, y[:, self.pinned])
+            self._y_free[:, self.pinned] = y[:, self.pinned]
         self._tol = qp.tol * (1.0 + _linear_term_max(y, qp, self.dtau))
         # ‖Tᵀa‖ ≥ ‖a‖·min(1, dt)/2 (T's inverse is a difference matrix of norm ≤ 2/min(1, dt)): rows
         # above this norm cannot fail the singularity test, which is evaluated only below it.
@@ -362,6 +383,14 @@ class CutRows:
     def __len__(self) -> int:
         return len(self.a)
 
+    def _kinv(self, x: np.ndarray) -> np.ndarray:
+        """K⁻¹x, or K_P⁻¹x with pinned waypoints (zero there): O(H) banded solves either way."""
+        u = _kinv(self._factor, x)
+        if self._held is not None:
+            u = u - np.einsum("hp,bpn->bhn", self._held, u[:, self.pinned])
+            u[:, self.pinned] = 0.0
+        return u
+
     def add(self, a: torch.Tensor, b: torch.Tensor) -> None:
         """Add the row aᵀy ≥ b (``a`` (B, H, n), ``b`` (B,)); rows never change once added."""
         self.a.append(a)
@@ -372,6 +401,10 @@ class CutRows:
             self._setup()
         m = len(self.a) - 1
         a_np, b_np = _np(a), _np(b).reshape(-1)
+        if self.pinned:  # the row on the pinned waypoints is a constant: moved into the bound
+            b_np = b_np - np.einsum("bpn,bpn->b", a_np[:, self.pinned], _np(self.y0)[:, self.pinned])
+            a_np = a_np.copy()  # _np may share the caller's memory
+            a_np[:, self.pinned] = 0.0
         B = a_np.shape[0]
         if m == self._S.shape[1]:
             self._grow()
@@ -381,7 +414,7 @@ class CutRows:
         unit = self._units[:, m]
         np.multiply(a_np, scale[:, None, None], out=unit)
         k_unit = self._k_units[:, m]
-        k_unit[...] = _kinv(self._factor, unit)
+        k_unit[...] = self._kinv(unit)
         cross = np.einsum("bhn,brhn->br", k_unit, self._units[:, : m + 1])
         self._S[:, m, : m + 1], self._S[:, : m + 1, m] = cross, cross
         singular = np.zeros(B, dtype=bool)
@@ -444,7 +477,7 @@ class CutRows:
             stiff = S[:, :, 0]
             soft = 1.0 / self.qp.relax_weight
             relaxed = bar & (stiff < soft)  # stiffer than its slack: relaxed
-            reg = np.where(relaxed, soft, 1e-13 * (1 + stiff))
+            reg = np.where(relaxed, soft, 1e-13 * stiff)
             mu = np.where(bar, gap / np.where(bar, stiff + reg, 1.0), 0.0)
             y = self._y_free + mu[:, 0, None, None] * self._k_units[:, 0]
         else:  # the rows' activity stays the warm start's, as in the active-set iteration's rows-only exit
@@ -481,14 +514,18 @@ def _result(like: torch.Tensor, y: np.ndarray, mu: np.ndarray, status: np.ndarra
 
 
 @lru_cache(maxsize=32)
-def _tridiagonal(horizon: int, dt: float, dtau: float, weight: float) -> tuple[np.ndarray, np.ndarray]:
+def _tridiagonal(horizon: int, dt: float, dtau: float, weight: float,
+                 anchor: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """LDLᵀ factor (LAPACK ``pttrf``) of each joint's K = I/Δτ² + 2λDᵀD, D the (H − 1) × H
-    finite differences over ``dt`` (``eq_joint_ang``); cached, read-only."""
+    finite differences over ``dt`` (``eq_joint_ang``) — with ``anchor`` also the first waypoint's
+    difference from zero (H × H); cached, read-only."""
     lap = 2.0 * weight / dt**2
     diag = np.full(horizon, 1.0 / dtau**2 + 2.0 * lap)
     diag[[0, -1]] = 1.0 / dtau**2 + lap
+    if anchor:
+        diag[0] += lap
     if horizon == 1:  # one waypoint: no differences, K = 1/Δτ² (LAPACK wants an off-diagonal)
-        diag[0] = 1.0 / dtau**2
+        diag[0] = 1.0 / dtau**2 + (lap if anchor else 0.0)
         d, e, info = diag, np.zeros(0), 0
     else:
         d, e, info = lapack.dpttrf(diag, np.full(horizon - 1, -lap))
@@ -497,6 +534,19 @@ def _tridiagonal(horizon: int, dt: float, dtau: float, weight: float) -> tuple[n
     for array in (d, e):  # shared by every solve through the cache: never updated in place
         array.setflags(write=False)
     return d, e
+
+
+@lru_cache(maxsize=32)
+def _pin_reach(d: bytes, e: bytes, pinned: tuple[int, ...]) -> np.ndarray:
+    """W G⁻¹ (H, p) of :class:`CutRows`' pinned waypoints, W = K⁻¹E_P, G = E_PᵀW, for the factor (d, e) of
+    :func:`_tridiagonal` (as bytes: the cache key); cached, read-only."""
+    factor = np.frombuffer(d), np.frombuffer(e)
+    unit = np.zeros((1, len(factor[0]), len(pinned)))
+    unit[0, list(pinned), np.arange(len(pinned))] = 1.0
+    reach = _kinv(factor, unit)[0]
+    held = reach @ np.linalg.inv(reach[list(pinned)])
+    held.setflags(write=False)
+    return held
 
 
 def _kinv(factor: tuple[np.ndarray, np.ndarray], x: np.ndarray) -> np.ndarray:
@@ -521,6 +571,8 @@ def _linear_term_max(y0: np.ndarray, qp: ChunkQP, dtau: float) -> float:
     c = np.concatenate([tail[:, :1], qp.dt * tail[:, 1:]], 1)
     if qp.smooth_correction and qp.smoothing > 0:
         c[:, 1:] += 2.0 * qp.smoothing * np.diff(y0, axis=1) / qp.dt
+        if qp.smooth_first:
+            c[:, 0] += 2.0 * qp.smoothing * y0[:, 0] / qp.dt**2
     return float(np.abs(c).max())
 
 
@@ -609,11 +661,19 @@ def _chain_weights(horizon: int, dt: float, weight: float, anchored: bool, smoot
     step = np.full(horizon, dt)
     step[0] = dt if anchored else 1.0
     smooth = np.ones(horizon)
-    smooth[0] = 1.0 if anchored and smooth_first else 0.0
+    smooth[0] = _first_smoothing(anchored, smooth_first, dt)
     q = 2.0 * weight * smooth / step**2
     for array in (step, q):
         array.setflags(write=False)
     return step, q
+
+
+def _first_smoothing(anchored: bool, smooth_first: bool, dt: float) -> float:
+    """S₀, the smoothing weight of w₀: 1 for the first velocity (anchored), 1/dt² for the first
+    position (its correction over dt), 0 when the first waypoint is not smoothed."""
+    if not smooth_first:
+        return 0.0
+    return 1.0 if anchored else 1.0 / dt**2
 
 
 def _primal_rule(up, down, new_up, new_down, r, tol):
@@ -644,7 +704,8 @@ def _rows_dual(S: np.ndarray, gap: np.ndarray, singular: np.ndarray, guess: np.n
         if not keep.any():
             continue
         Si = S[i] if keep.all() else S[i][np.ix_(keep, keep)]
-        Si = Si + np.eye(len(Si)) * 1e-12 * (1 + np.trace(Si))
+        trace = np.trace(Si)  # the regularisation is relative (S scales with Δτ² and 1/λ); rows that
+        Si = Si + np.eye(len(Si)) * 1e-12 * (trace if trace > 0 else 1.0)  # the held bounds fix: S = 0
         gi = gap[i, keep]
         if guess is not None and _guess_is_optimal(Si, gi, guess[i, keep], mu[i], keep):
             continue

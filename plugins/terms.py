@@ -24,14 +24,17 @@ class Smoothing:
 
     ``of="correction"`` (default): ``λ‖D(y − y0)‖²`` with y0 = z + vΔτ — the correction is
     spread smoothly along the chunk (a detour, not a dent at one waypoint) and an inactive
-    barrier leaves the policy's chunk exactly as it is. ``of="chunk"``: the paper's
-    ``λ‖D y‖²`` (``eq_fm_cbf_const``), which also low-passes the policy's own motion at
-    every active step.
+    barrier leaves the policy's chunk exactly as it is. With ``anchor`` (default) D starts at
+    the current state, where the correction is zero (its first row is δ₀/dt): a detour ramps up
+    from where the robot is instead of shifting the whole chunk, first waypoint included, out
+    of the servos' reach (``anchor`` has no effect on ``of="chunk"``). ``of="chunk"``: the paper's ``λ‖D y‖²`` (``eq_fm_cbf_const``), which
+    also low-passes the policy's own motion at every active step.
     """
 
     weight: float
     dt: float
     of: str = "correction"
+    anchor: bool = True
 
     kind = "term"
 
@@ -41,6 +44,8 @@ class Smoothing:
         _positive(self.dt, "dt", "Smoothing")
         if self.of not in ("correction", "chunk"):
             raise ValueError(f"Smoothing(of={self.of!r}): expected 'correction' or 'chunk'")
+        if not isinstance(self.anchor, bool):
+            raise ValueError(f"Smoothing(anchor={self.anchor!r}): expected true or false")
 
 
 @dataclass(frozen=True)

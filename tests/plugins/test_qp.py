@@ -10,9 +10,10 @@ import torch
 from barrierflow.plugins.qp import OPTIMAL, RELAXED, SINGULAR, ChunkQP, project_halfspace
 
 
-def reference(y0, rows_a, rows_b, dtau, dt, lam, vmin=None, vmax=None, start=None, correction=False):
+def reference(y0, rows_a, rows_b, dtau, dt, lam, vmin=None, vmax=None, start=None, correction=False, anchor=True):
     """eq_fm_cbf_const in δ with a dense D, solved by proxsuite (independent formulation);
-    ``correction``: the smoothing λ‖D(y − y0)‖² = λΔτ²‖Dδ‖² of the correction alone."""
+    ``correction``: the smoothing λ‖D(y − y0)‖² = λΔτ²‖Dδ‖² of the correction alone, with
+    ``anchor`` D's first row δ₀/dt (the correction starts from zero at the current state)."""
     H, n = y0.shape
     N = H * n
     D = np.zeros(((H - 1) * n, N))
@@ -22,7 +23,7 @@ def reference(y0, rows_a, rows_b, dtau, dt, lam, vmin=None, vmax=None, start=Non
             D[k * n + j, (k + 1) * n + j] = 1 / dt
     y0f = y0.reshape(-1)
     P = np.eye(N) + 2 * lam * dtau**2 * D.T @ D
-    if correction and start is not None:  # the correction's first velocity from the state is smoothed too
+    if correction and anchor:  # the correction's first difference from zero (the state) is smoothed too
         A0 = np.zeros((n, N))
         A0[:, :n] = np.eye(n) / dt
         P = np.eye(N) + 2 * lam * dtau**2 * np.vstack([A0, D]).T @ np.vstack([A0, D])
@@ -43,7 +44,7 @@ def reference(y0, rows_a, rows_b, dtau, dt, lam, vmin=None, vmax=None, start=Non
     return (y0f + d * dtau).reshape(H, n)
 
 
-@pytest.mark.parametrize("correction", [False, True])
+@pytest.mark.parametrize("correction", [False, "anchored", "free"])
 @pytest.mark.parametrize("anchored", [False, True])
 @pytest.mark.parametrize("rows", [1, 3])
 def test_agrees_with_reference_solver(anchored, rows, correction):
@@ -59,13 +60,15 @@ def test_agrees_with_reference_solver(anchored, rows, correction):
         b = (a * y0).sum((1, 2)) + rng.uniform(0.1, 1.0, size=rows)
         lam = float(rng.uniform(0, 0.01)) * (100 if correction else 1)
         vmin, vmax = -np.full(n, 0.6), np.full(n, 0.6)
-        qp = ChunkQP(dt=dt, smoothing=lam, vmin=vmin, vmax=vmax, smooth_correction=correction)
+        qp = ChunkQP(dt=dt, smoothing=lam, vmin=vmin, vmax=vmax, smooth_correction=bool(correction),
+                     anchor_correction=correction == "anchored")
         at = torch.tensor(a)[None] if rows > 1 else torch.tensor(a[0])[None]
         bt = torch.tensor(b)[None] if rows > 1 else torch.tensor(b[:1])
         res = qp.solve(torch.tensor(y0)[None], at, bt, dtau, start=None if start is None else torch.tensor(start)[None])
         if int(res.status[0]) == RELAXED:
             continue
-        ref = reference(y0, list(a), list(b), dtau, dt, lam, vmin, vmax, start, correction)
+        ref = reference(y0, list(a), list(b), dtau, dt, lam, vmin, vmax, start, bool(correction),
+                        anchor=correction == "anchored")
         worst = max(worst, float(np.abs(res.y[0].numpy() - ref).max()))
         compared += 1
     assert compared >= 5
@@ -129,7 +132,7 @@ def _random_rows(rng, B, H, n, m, y0):
     return a, b
 
 
-@pytest.mark.parametrize("smoothing", ["none", "correction", "chunk"])
+@pytest.mark.parametrize("smoothing", ["none", "correction", "correction_free", "chunk"])
 @pytest.mark.parametrize("H", [1, 12, 40])
 def test_cut_rows_agree_with_the_dense_solver_and_the_reference_row_by_row(smoothing, H):
     """CutRows (banded y-space solves, rows kept between cuts) against the dense w-space active-set
@@ -137,11 +140,12 @@ def test_cut_rows_agree_with_the_dense_solver_and_the_reference_row_by_row(smoot
     every added row; a zero row (singular, met) and a passing row (0 ≥ −1) ride along."""
     rng = np.random.default_rng(H + 7 * len(smoothing))
     B, n, m, dtau, dt = 3, 3, 6, 0.1, 1 / 30
-    lam = {"none": 0.0, "correction": 30.0, "chunk": 0.05}[smoothing]
+    lam = {"none": 0.0, "correction": 30.0, "correction_free": 30.0, "chunk": 0.05}[smoothing]
     y0 = np.cumsum(rng.normal(size=(B, H, n)) * 0.02, 1)
     a, b = _random_rows(rng, B, H, n, m, y0)
     a[2, 1], b[2, 1] = 0.0, -1.0  # sample 2: a passing row
-    kw = dict(dt=dt, smoothing=lam, smooth_correction=smoothing == "correction")
+    correction = smoothing.startswith("correction")
+    kw = dict(dt=dt, smoothing=lam, smooth_correction=correction, anchor_correction=smoothing == "correction")
     qp, dense = ChunkQP(**kw), ChunkQP(**kw, vmin=np.full(n, -1e6), vmax=np.full(n, 1e6))
     y0_t = torch.tensor(y0)
     cuts = qp.rows(y0_t, dtau)
@@ -151,7 +155,7 @@ def test_cut_rows_agree_with_the_dense_solver_and_the_reference_row_by_row(smoot
         rows_a, rows_b = torch.tensor(a[:, : r + 1]), torch.tensor(b[:, : r + 1])
         ref_dense = dense.solve(y0_t, rows_a[:, 0] if r == 0 else rows_a, rows_b[:, 0] if r == 0 else rows_b, dtau)
         assert res.status.tolist() == ref_dense.status.tolist() == [OPTIMAL] * B
-        assert torch.allclose(res.y, ref_dense.y, rtol=0, atol=1e-9)
+        assert torch.allclose(res.y, ref_dense.y, rtol=0, atol=1e-9), float((res.y - ref_dense.y).abs().max())
         assert torch.allclose(res.mu, ref_dense.mu, rtol=1e-6, atol=1e-6)
         whole = qp.solve(y0_t, rows_a[:, 0] if r == 0 else rows_a, rows_b[:, 0] if r == 0 else rows_b, dtau)
         # ChunkQP.solve without a box is the same computation, all rows at once (its dual from scratch)
@@ -159,7 +163,7 @@ def test_cut_rows_agree_with_the_dense_solver_and_the_reference_row_by_row(smoot
         if r in (0, m - 1):
             for i in range(B):
                 ref = reference(y0[i], list(a[i, : r + 1]), list(b[i, : r + 1]), dtau, dt, lam,
-                                correction=smoothing == "correction")
+                                correction=correction, anchor=smoothing == "correction")
                 assert np.abs(res.y[i].numpy() - ref).max() < 1e-6
     # every row met, up to the rows' dual regularisation (1e-12 of S's trace, as in the dense solver)
     assert (torch.einsum("bmhn,bhn->bm", torch.tensor(a), res.y) >= torch.tensor(b) - 1e-8).all()
@@ -224,7 +228,7 @@ def _daqp_solution(qp, y0, a, b, dtau, start):
     from barrierflow.plugins.qp import _structure
 
     B, H, n = y0.shape
-    T, P, _ = _structure(H, qp.dt, dtau, qp.smoothing, True, qp.smooth_correction)
+    T, P, _ = _structure(H, qp.dt, dtau, qp.smoothing, True, qp.smooth_first)
     scale = 1.0 / a.flatten(2).norm(dim=-1)
     aj = (a * scale[..., None, None]).numpy().transpose(0, 1, 3, 2)
     offset = start.numpy()[:, :, None]
@@ -290,3 +294,22 @@ def test_held_bounds_chain_solve_equals_the_dense_kkt_solve():
         got = _held_bounds(active, bound, rhs, dt, dtau, lam, anchored, smooth_first)
         ref = _dense_held(active, bound, rhs, P)
         assert np.abs(got - ref).max() < 1e-9 * (1 + np.abs(ref).max())
+
+
+@pytest.mark.parametrize("anchor", [True, False])
+def test_anchored_correction_ramps_up_from_the_state(anchor):
+    """One row pushing the last waypoint of one joint by c, a smoothing much stiffer than the
+    proximity term: the correction minimises Σ(δ_k − δ_{k−1})² with δ_{H−1} = c — from δ_{−1} = 0
+    at the current state the linear ramp δ_k = c(k + 1)/H, without the anchor the constant shift δ_k = c
+    (the whole chunk, first waypoint included, moved). Both analytic; box-free and dense paths agree."""
+    H, n, dtau, dt, lam, c = 10, 2, 0.2, 1 / 30, 1e4, 0.5
+    y0 = torch.zeros(1, H, n, dtype=torch.float64)
+    a = torch.zeros(1, H, n, dtype=torch.float64)
+    a[0, -1, 0] = 1.0
+    b = torch.tensor([c], dtype=torch.float64)
+    kw = dict(dt=dt, smoothing=lam, smooth_correction=True, anchor_correction=anchor)
+    expected = c * (torch.arange(1, H + 1, dtype=torch.float64) / H if anchor else torch.ones(H, dtype=torch.float64))
+    for qp in (ChunkQP(**kw), ChunkQP(**kw, vmin=np.full(n, -1e6), vmax=np.full(n, 1e6))):
+        y = qp.solve(y0, a, b, dtau).y[0]
+        assert torch.allclose(y[:, 0], expected, atol=1e-3 * c)
+        assert y[:, 1].abs().max() < 1e-12  # the other joint is untouched

@@ -134,3 +134,45 @@ def test_so101_recipe_certifies_risky_chunks_with_a_from_state_box():
         assert min(mujoco_dist(q.numpy()) for q in chunk[0]) >= sphere["radius"]
         steps = torch.diff(torch.cat([start[None], chunk[0]]), dim=0).abs()
         assert (steps <= vmax + 1e-6).all()
+
+
+def test_so101_recipe_corrections_ramp_up_from_the_robot_state():
+    """The shipped recipe's safety (no box) on expert-like chunks that dive into the zone from a safe
+    state: the corrected chunk is safe by MuJoCo and one the servos can follow — its first waypoint
+    stays as close to the robot as the policy put it, and no waypoint-to-waypoint tool step exceeds
+    2.5× the unfiltered chunk's largest. Without the correction smoothing's anchor at the state the
+    detour shifted the whole chunk: first steps of 36–289 mm where the policy asked for 8–15 mm
+    (largest-step ratios 4–20×), the cause of 220 mm tracking errors in closed loop."""
+    recipe = load_recipe("so101_pick_place")
+    robot = get_robot("so101")
+    kin = robot.kinematics()
+    assert not any(t["type"] == "velocity_box" for t in recipe.safety.terms)
+    sphere = recipe.safety.barriers[0]
+    centre, radius = torch.tensor(sphere["center"], dtype=torch.float64), sphere["radius"] + recipe.safety.inflate
+    tool = mujoco_tool(robot)
+    gen = torch.Generator().manual_seed(0)
+    cand = (torch.rand(20000, 1, 6, generator=gen, dtype=torch.float64) - 0.5) * 180
+    dist = (kin.position(cand)[:, 0] - centre).norm(dim=-1)
+    H = recipe.policy.chunk_size
+    for ii in (dist < 0.6 * radius).nonzero()[:, 0][:6]:
+        inside = cand[ii, 0]
+        near = ((dist > radius + 0.01) & (dist < radius + 0.04)).nonzero()[:, 0]
+        start = cand[near[(cand[near, 0] - inside).norm(dim=-1).argmin()], 0]
+        target = start + torch.linspace(0, 1, H + 1, dtype=torch.float64)[1:, None] * (inside - start)
+
+        def flow(z, tau, c, target=target):
+            return (target - z) / (1 - tau.view(-1, 1, 1)).clamp_min(1e-3)
+
+        z0 = start + torch.randn(1, H, 6, generator=gen, dtype=torch.float64) * 5.0
+        chunk, trace = Sampler(flow, recipe.policy.num_steps, callbacks=[recipe.safety.build(kin)]).sample(
+            z0=z0, robot_state=start[None].clone())
+        assert float(trace.summary["min_h_end"]) >= 0
+        assert min(float(np.linalg.norm(tool(q.numpy()) - centre.numpy())) for q in chunk[0]) >= sphere["radius"]
+
+        def tool_steps(c, start=start):
+            path = np.stack([tool(q.numpy()) for q in torch.cat([start[None], c])])
+            return np.linalg.norm(np.diff(path, axis=0), axis=1)
+
+        free, safe = tool_steps(target), tool_steps(chunk[0])
+        assert safe[0] <= 1.5 * free[0] + 0.005, (safe[0], free[0])
+        assert safe.max() <= 2.5 * free.max(), (safe.max(), free.max())
