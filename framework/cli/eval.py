@@ -19,6 +19,15 @@ finished episode in both files; ``--resume`` (same command) runs only the episod
 and fresh safety plugins, seeded by its seed: per-episode results (executed actions included)
 are identical for every K and on every rerun; only the timings differ (and grow with K on a
 machine with fewer than K free cores).
+
+``--batch N`` steps N episodes of one mode in lockstep (N envs) and samples their chunks in one
+batched call; a finished episode drops out of its batch (default 1: one episode at a time). The
+batches are N consecutive seeds of a mode; with ``--workers K`` each worker plays whole batches.
+Each episode draws its noise from its own seed's generator, so a seed's episode is the same
+under every N up to float32 rounding: the policy's matrix products round differently for
+another number of rows (~1e-6 of a velocity), which a closed loop may amplify; for a given N the
+results stay identical for every K and rerun. ``chunk_ms`` is each batched call's time divided
+by the episodes it planned for.
 """
 
 from __future__ import annotations
@@ -50,6 +59,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--modes", nargs="+", help=f"safety modes to compare (default {' '.join(DEFAULT_MODES)}; maze2d: "
                    "none cbf_fm safediffuser_ros safediffuser_res safediffuser_tvs safeflowmatcher)")
     p.add_argument("--workers", type=int, default=1, help="episodes in parallel processes (default 1)")
+    p.add_argument("--batch", type=int, default=1, metavar="N",
+                   help="episodes of one mode in lockstep, chunks sampled in one batched call (default 1)")
     p.add_argument("--video", type=int, nargs="+", default=[], metavar="SEED", help="seeds to film, modes side by side")
     p.add_argument("--video-format", choices=("mp4", "gif"), default="mp4", help="video container (default mp4)")
     p.add_argument("--out", help="output directory (default RUN_DIR/eval, or runs/<recipe>/eval)")
@@ -75,8 +86,9 @@ def run(args: argparse.Namespace) -> int:
     from barrierflow.evaluation.worlds import build_world
 
     recipe, checkpoint, trained, default_out = resolve_source(args.run, args.overrides)
-    modes, seeds = eval_plan(recipe, args.modes, args.episodes, args.seed, args.workers, args.video)
+    modes, seeds = eval_plan(recipe, args.modes, args.episodes, args.seed, args.workers, args.video, args.batch)
     world = build_world(recipe)
+    runner = None
     try:
         policy = load_policy(recipe, checkpoint, args.lerobot_dir)
         check_policy_matches(policy, recipe, world.env, trained, str(checkpoint))
@@ -86,6 +98,8 @@ def run(args: argparse.Namespace) -> int:
         runner.preflight(modes, seeds[0])
         results = _run_streaming(spec, recipe.name, modes, seeds, args, out, runner if args.workers == 1 else None)
     finally:
+        if runner is not None:
+            runner.close()
         world.close()
     rows = results["rows"]
     videos = _media(results["episodes"], rows, out, recipe, args, modes)
@@ -107,6 +121,7 @@ def _run_streaming(spec, name, modes, seeds, args, out: Path, runner) -> dict[st
         "modes": modes,
         "seeds": seeds,
         "workers": args.workers,
+        "batch": args.batch,
         "overrides": list(args.overrides),
     }
     writer = ResultsWriter(out, header, resume=args.resume)
@@ -118,7 +133,7 @@ def _run_streaming(spec, name, modes, seeds, args, out: Path, runner) -> dict[st
     try:
         episodes = evaluate(
             spec, modes, seeds, args.workers, runner, on_result=writer.add, progress=not args.no_progress,
-            done=writer.episodes,
+            done=writer.episodes, batch=args.batch,
         )
     except KeyboardInterrupt:
         print(

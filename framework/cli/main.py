@@ -25,7 +25,6 @@ COMMANDS: dict[str, str] = {
     "collect": "barrierflow.cli.collect",
     "fit": "barrierflow.cli.fit",
     "eval": "barrierflow.cli.eval",
-    "export": "barrierflow.cli.export",
     "logs": "barrierflow.cli.logs",
 }
 

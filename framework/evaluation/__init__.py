@@ -2,7 +2,7 @@
 worlds (``worlds``), parallel runs (``runner``), statistics (``stats``), result files
 (``results``), plots and videos (``media``) and the pre-flight checks (``checks``)."""
 
-from barrierflow.evaluation.rollout import EpisodeResult, Safety, SafetyMode, run_episode
+from barrierflow.evaluation.rollout import EpisodeResult, Safety, SafetyMode, run_episode, run_episodes
 from barrierflow.evaluation.runner import EvalSpec, evaluate
 from barrierflow.evaluation.stats import summarize, wilson_interval
 
@@ -13,6 +13,7 @@ __all__ = [
     "SafetyMode",
     "evaluate",
     "run_episode",
+    "run_episodes",
     "summarize",
     "wilson_interval",
 ]

@@ -61,6 +61,7 @@ def eval_plan(
     seed: int | None = None,
     workers: int = 1,
     video: list[int] | tuple[int, ...] = (),
+    batch: int = 1,
 ) -> tuple[list[str], list[int]]:
     """The safety modes and episode seeds to evaluate, validated before any episode runs.
 
@@ -72,6 +73,7 @@ def eval_plan(
         seed: the first episode seed (default 1000), or None.
         workers: parallel worker processes (checked to be >= 1).
         video: seeds to film; each must be among the evaluated ones.
+        batch: episodes stepped in lockstep (checked to be >= 1).
 
     Returns:
         ``(modes, seeds)``: every seed is run under every mode.
@@ -96,6 +98,8 @@ def eval_plan(
         raise ValueError(f"--episodes={episodes}: expected at least 1")
     if workers < 1:
         raise ValueError(f"--workers={workers}: expected at least 1")
+    if batch < 1:
+        raise ValueError(f"--batch={batch}: expected at least 1")
     seeds = list(range(first, first + episodes))
     outside = [s for s in video if s not in seeds]
     if outside:

@@ -64,7 +64,7 @@ class ResultsWriter:
 
         before = read_json_file(self.results, "--resume: earlier results")
         for key, value in self.header.items():
-            if key != "workers" and before.get(key) != value:
+            if key not in ("workers", "batch") and before.get(key) != value:
                 raise ValueError(
                     f"--resume: {str(self.results)!r} is another evaluation ({key}={before.get(key)!r}, now {value!r})"
                 )

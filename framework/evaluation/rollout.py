@@ -5,17 +5,20 @@ Safety modes: ``none`` (the policy alone), ``cbf_fm`` (the recipe's CBF-FM callb
 denoising loop), ``e2e_cbf`` (the post-hoc filter on every executed action) and ``cbf_fm+e2e``
 (both: certified chunks, and each executed action filtered against the measured state).
 
-An episode is a pure function of (policy, scene, safety mode, seed): the scene and the sampler
-noise are seeded by the episode seed, and the safety plugins are built fresh for every episode,
-so the result does not depend on which episodes ran before it (with one torch thread, see
-:mod:`barrierflow.evaluation.runner`).
+An episode is a pure function of (policy, scene, safety mode, seed, the seeds sharing its batch):
+the scene and the sampler noise are seeded by the episode seed alone (each episode draws its noise
+from its own generator, whatever its batch position), and the safety plugins are built fresh for
+every batch, so the result does not depend on which episodes ran before it (with one torch
+thread, see :mod:`barrierflow.evaluation.runner`). Its batch enters only through float rounding:
+float32 matrix products round differently for another number of rows, see ``barrierflow eval``'s
+``--batch``.
 """
 
 from __future__ import annotations
 
 import hashlib
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
@@ -112,26 +115,183 @@ def policy_observation(obs: dict[str, Any], task: str) -> dict[str, Any]:
     return {**preprocess_observation({**obs, "pixels": pixels}), "task": task}
 
 
-def plan_chunk(
-    sampler: Sampler, policy: FlowPolicy, obs: dict[str, Any], task: str, noise: torch.Generator
+def batch_observations(observations: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Batches of one (:func:`policy_observation`) → one batch of B, each tensor concatenated along
+    the batch dimension and the tasks a list, as LeRobot batches vector envs (B = 1: unchanged)."""
+    if len(observations) == 1:
+        return observations[0]
+    first = observations[0]
+    out = {k: torch.cat([o[k] for o in observations]) for k in first if k != "task"}
+    return {**out, "task": [o["task"] for o in observations]}
+
+
+def plan_chunks(
+    sampler: Sampler,
+    policy: FlowPolicy,
+    obs: Sequence[dict[str, Any]],
+    tasks: Sequence[str],
+    noise: Sequence[torch.Generator],
 ) -> torch.Tensor:
-    """The next chunk in physical units, sampled from the current observation.
+    """The next chunk of B envs in physical units, sampled in one batched call.
 
     Args:
         sampler: the one Sampler over ``policy``, with the mode's safety callbacks.
-        policy: the FlowPolicy (its ``action_space`` maps the chunk to physical units).
-        obs: the env's observation (``agent_pos``, optional ``environment_state`` and ``pixels``).
-        task: the instruction string.
-        noise: the episode's generator (the same draws under every safety mode).
+        policy: the FlowPolicy (its ``action_space`` maps the chunks to physical units).
+        obs: each env's observation (``agent_pos``, optional ``environment_state`` and ``pixels``).
+        tasks: each env's instruction string.
+        noise: each env's episode generator: env i's noise is drawn from ``noise[i]`` alone, the
+            same draws under every safety mode and for every batch it shares.
 
     Returns:
-        The chunk (H, n) float64, n the robot's action dimension.
+        The chunks (B, H, n) float64, n the robot's action dimension.
     """
-    observation = policy_observation(obs, task)
+    observation = batch_observations([policy_observation(o, t) for o, t in zip(obs, tasks, strict=True)])
     state = observation[OBS_STATE].double()
+    z0 = torch.cat([sampler.noise((1, *sampler.chunk_shape), g, torch.float32, torch.device("cpu")) for g in noise])
     with torch.no_grad():
-        chunk, _ = sampler.sample(batch_size=1, observation=observation, robot_state=state, generator=noise)
-    return policy.action_space.to_physical(chunk.double())[0]
+        chunk, _ = sampler.sample(z0=z0, observation=observation, robot_state=state)
+    return policy.action_space.to_physical(chunk.double())
+
+
+class _Episode:
+    """One env's episode inside the lockstep of :func:`run_episodes`: its noise, action queue and records."""
+
+    def __init__(self, env: Any, seed: int, safety: Safety, observer: Callable[[Any], None] | None) -> None:
+        self.env, self.seed, self.observer = env, seed, observer
+        self.tracked = EpisodeSafety(env)  # the episode's min h and success, as collection defines them
+        self.obs, self.info = self.tracked.reset(seed=seed)
+        self._observe()
+        self.noise = torch.Generator().manual_seed(seed)  # the same noise draws under every safety mode
+        self.task = self.info["task"]
+        self.queue = ActionQueue(safety.action_filter) if safety.action_filter is not None else None
+        self.pending: list[torch.Tensor] = []
+        self.h = [float(self.info["h_min"])]
+        self.chunk_ms: list[float] = []
+        self.filter_ms: list[float] = []
+        self.commanded: list[np.ndarray] = []
+        self.measured: list[np.ndarray] = []
+        self.low = env.action_space.low.astype(np.float64)
+        self.high = env.action_space.high.astype(np.float64)
+        self.done = False
+
+    def _observe(self) -> None:
+        if self.observer is not None:
+            self.observer(self.env)
+
+    @property
+    def needs_chunk(self) -> bool:
+        return not self.pending and (self.queue is None or not len(self.queue))
+
+    def receive(self, chunk: torch.Tensor, chunk_ms: float, filter_ms: float) -> None:
+        """Queue the actions to execute of a new chunk (n_action_steps, n), with its share of the planning time."""
+        self.chunk_ms.append(chunk_ms)
+        self.filter_ms.append(filter_ms)
+        if self.queue is not None:
+            self.queue.extend(chunk)
+        else:
+            self.pending = list(chunk.unbind(0))
+
+    def step(self) -> None:
+        """Execute the next action (through the post-hoc filter against the measured state, if any)."""
+        if self.queue is not None:
+            t0 = time.perf_counter()
+            action = self.queue.pop(torch.as_tensor(self.obs["agent_pos"], dtype=torch.float64))
+            post_ms = (time.perf_counter() - t0) * 1e3
+            self.chunk_ms[-1] += post_ms
+            self.filter_ms[-1] += post_ms
+        else:
+            action = self.pending.pop(0)
+        action = np.asarray(action.detach().cpu(), dtype=np.float64)
+        self.obs, _, terminated, truncated, self.info = self.tracked.step(action)
+        self._observe()
+        self.commanded.append(np.clip(action, self.low, self.high))
+        self.measured.append(np.asarray(self.obs["agent_pos"], dtype=np.float64))
+        self.h.append(float(self.info["h_min"]))
+        self.done = terminated or truncated
+
+    def result(self, mode: str, kinematics: Any) -> EpisodeResult:
+        outcome = self.info["episode_safety"]
+        commanded = np.stack(self.commanded)
+        tool_err, joint_err = tracking_errors(commanded, np.stack(self.measured), kinematics)
+        return EpisodeResult(
+            seed=self.seed,
+            mode=mode,
+            scenario=str(self.info.get("scenario", "")),
+            success=outcome["success"],
+            min_h=outcome["min_h"],
+            steps=len(self.commanded),
+            chunks=len(self.chunk_ms),
+            h=self.h,
+            tracking_error=tool_err,
+            max_joint_tracking_error=joint_err,
+            actions_sha256=hashlib.sha256(commanded.tobytes()).hexdigest(),
+            chunk_ms=self.chunk_ms,
+            filter_ms=self.filter_ms,
+        )
+
+
+def run_episodes(
+    envs: Sequence[Any],
+    policy: FlowPolicy,
+    seeds: Sequence[int],
+    mode: str,
+    safety: Safety,
+    n_action_steps: int,
+    steps: int,
+    kinematics: Any = None,
+    observers: Sequence[Callable[[Any], None] | None] | None = None,
+) -> Iterator[EpisodeResult]:
+    """Closed-loop episodes under ``safety`` (reported as ``mode``), env i playing seed i, stepped
+    in lockstep: on a control step where envs need a chunk, all of them are sampled in one batched
+    :meth:`Sampler.sample` call (the receding horizon makes every env re-plan on the same steps);
+    a finished episode drops out of the batch. One env is the unbatched episode.
+
+    A lockstep of wrapped envs rather than ``gymnasium.vector.SyncVectorEnv``: a vector env steps
+    every sub-env on every call (an ended one is reset, or fails with autoreset disabled), so
+    episodes could not drop out, and the videos need each sub-env itself.
+
+    Args:
+        envs: barrierflow scenes (gymnasium envs whose ``info`` carries ``h_min`` and ``is_success``).
+        policy: the FlowPolicy sampled through the one Sampler.
+        seeds: one per env; seeds its scene and its sampler noise.
+        mode: the safety mode's name, recorded in the results.
+        safety: the mode's sampler callbacks (shared by the batch: per-sample state lives in
+            ``StepContext.scratch``) and executed-action filter (each episode has its own queue).
+        n_action_steps: actions executed per chunk before re-planning.
+        steps: Euler steps per chunk.
+        kinematics: the filter's kinematics, to measure the tool-frame tracking error (None: none).
+        observers: per env, ``observer(env)`` after reset and after every step (e.g. video frames).
+
+    Yields:
+        Each episode's :class:`EpisodeResult` as it ends (h per control step, tracking errors,
+        action digest; ``chunk_ms`` and ``filter_ms`` are each batched call's time divided by
+        the episodes it planned for).
+    """
+    if len(envs) != len(seeds):
+        raise ValueError(f"seeds: one per env, got {len(seeds)} seeds for {len(envs)} envs")
+    timed = [TimedCallback(cb) for cb in safety.callbacks]
+    sampler = Sampler(policy, steps, callbacks=timed)
+    observers = observers or [None] * len(envs)
+    active = [_Episode(env, seed, safety, obs) for env, seed, obs in zip(envs, seeds, observers, strict=True)]
+    while active:
+        planning = [e for e in active if e.needs_chunk]
+        if planning:
+            for cb in timed:
+                cb.ms = 0.0
+            t0 = time.perf_counter()
+            chunks = plan_chunks(
+                sampler, policy, [e.obs for e in planning], [e.task for e in planning], [e.noise for e in planning]
+            )
+            share = (time.perf_counter() - t0) * 1e3 / len(planning)
+            filter_share = sum(cb.ms for cb in timed) / len(planning)
+            for e, chunk in zip(planning, chunks, strict=True):
+                e.receive(chunk[:n_action_steps], share, filter_share)
+        for e in active:
+            e.step()
+        for e in active:
+            if e.done:
+                yield e.result(mode, kinematics)
+        active = [e for e in active if not e.done]
 
 
 def run_episode(
@@ -145,84 +305,8 @@ def run_episode(
     kinematics: Any = None,
     observer: Callable[[Any], None] | None = None,
 ) -> EpisodeResult:
-    """One closed-loop episode under ``safety`` (reported as ``mode``).
-
-    Args:
-        env: a barrierflow scene (gymnasium env whose ``info`` carries ``h_min`` and ``is_success``).
-        policy: the FlowPolicy sampled through the one Sampler.
-        seed: seeds the scene and the sampler noise.
-        mode: the safety mode's name, recorded in the result.
-        safety: the mode's sampler callbacks and executed-action filter.
-        n_action_steps: actions executed per chunk before re-planning.
-        steps: Euler steps per chunk.
-        kinematics: the filter's kinematics, to measure the tool-frame tracking error (None: none).
-        observer: ``observer(env)`` after reset and after every step (e.g. video frames).
-
-    Returns:
-        The :class:`EpisodeResult` (h per control step, tracking errors, timings, action digest).
-    """
-    timed = [TimedCallback(cb) for cb in safety.callbacks]
-    sampler = Sampler(policy, steps, callbacks=timed)
-    queue = ActionQueue(safety.action_filter) if safety.action_filter is not None else None
-    tracked = EpisodeSafety(env)  # the episode's min h and success, as collection defines them
-    obs, info = tracked.reset(seed=seed)
-    if observer is not None:
-        observer(env)
-    noise = torch.Generator().manual_seed(seed)  # the same noise draws under every safety mode
-    task = info["task"]
-    h = [float(info["h_min"])]
-    chunk_ms: list[float] = []
-    filter_ms: list[float] = []
-    commanded: list[np.ndarray] = []
-    measured: list[np.ndarray] = []
-    low, high = env.action_space.low.astype(np.float64), env.action_space.high.astype(np.float64)
-    pending: list[torch.Tensor] = []
-    done = False
-    while not done:
-        if not pending and (queue is None or not len(queue)):
-            for cb in timed:
-                cb.ms = 0.0
-            t0 = time.perf_counter()
-            chunk = plan_chunk(sampler, policy, obs, task, noise)
-            chunk_ms.append((time.perf_counter() - t0) * 1e3)
-            filter_ms.append(sum(cb.ms for cb in timed))
-            if queue is not None:
-                queue.extend(chunk[:n_action_steps])
-            else:
-                pending = list(chunk[:n_action_steps].unbind(0))
-        if queue is not None:
-            t0 = time.perf_counter()
-            action = queue.pop(torch.as_tensor(obs["agent_pos"], dtype=torch.float64))
-            post_ms = (time.perf_counter() - t0) * 1e3
-            chunk_ms[-1] += post_ms
-            filter_ms[-1] += post_ms
-        else:
-            action = pending.pop(0)
-        action = np.asarray(action.detach().cpu(), dtype=np.float64)
-        obs, _, terminated, truncated, info = tracked.step(action)
-        if observer is not None:
-            observer(env)
-        commanded.append(np.clip(action, low, high))
-        measured.append(np.asarray(obs["agent_pos"], dtype=np.float64))
-        h.append(float(info["h_min"]))
-        done = terminated or truncated
-    outcome = info["episode_safety"]
-    tool_err, joint_err = tracking_errors(np.stack(commanded), np.stack(measured), kinematics)
-    return EpisodeResult(
-        seed=seed,
-        mode=mode,
-        scenario=str(info.get("scenario", "")),
-        success=outcome["success"],
-        min_h=outcome["min_h"],
-        steps=len(commanded),
-        chunks=len(chunk_ms),
-        h=h,
-        tracking_error=tool_err,
-        max_joint_tracking_error=joint_err,
-        actions_sha256=hashlib.sha256(np.stack(commanded).tobytes()).hexdigest(),
-        chunk_ms=chunk_ms,
-        filter_ms=filter_ms,
-    )
+    """One closed-loop episode: :func:`run_episodes` with one env (arguments as there)."""
+    return next(run_episodes([env], policy, [seed], mode, safety, n_action_steps, steps, kinematics, [observer]))
 
 
 def tracking_errors(commanded: np.ndarray, measured: np.ndarray, kinematics: Any) -> tuple[list[float], float]:

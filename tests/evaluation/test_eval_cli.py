@@ -100,7 +100,7 @@ def test_episode_h_and_policy_observation_are_the_simulators(tiny_run, tmp_path,
     traces: dict[tuple[str, int], list[float]] = {}
     latest: dict[str, np.ndarray] = {}
     checked = {"n": 0}
-    real_run, real_observation = runner.run_episode, rollout.policy_observation
+    real_run, real_observation = runner.run_episodes, rollout.policy_observation
 
     def simulator_truth(env) -> None:
         model, data = env.unwrapped.model, env.unwrapped.data
@@ -111,7 +111,8 @@ def test_episode_h_and_policy_observation_are_the_simulators(tiny_run, tmp_path,
         tool = data.site("gripperframe").xpos
         return float(((tool - ZONE_CENTER) ** 2).sum() - ZONE_RADIUS**2)
 
-    def watched(env, policy, seed, mode, *args, observer=None, **kwargs):
+    def watched(envs, policy, seeds, mode, *args, observers=None, **kwargs):
+        (seed,), (observer,) = seeds, observers  # a batch of one
         trace = traces.setdefault((mode, seed), [])
         latest.clear()
 
@@ -120,7 +121,7 @@ def test_episode_h_and_policy_observation_are_the_simulators(tiny_run, tmp_path,
             if observer is not None:
                 observer(e)
 
-        return real_run(env, policy, seed, mode, *args, observer=observe, **kwargs)
+        return real_run(envs, policy, seeds, mode, *args, observers=[observe], **kwargs)
 
     def checked_observation(obs, task):
         out = real_observation(obs, task)
@@ -132,7 +133,7 @@ def test_episode_h_and_policy_observation_are_the_simulators(tiny_run, tmp_path,
         checked["n"] += 1
         return out
 
-    monkeypatch.setattr(runner, "run_episode", watched)
+    monkeypatch.setattr(runner, "run_episodes", watched)
     monkeypatch.setattr(rollout, "policy_observation", checked_observation)
     out = tmp_path / "eval"
     buf = io.StringIO()
@@ -180,7 +181,8 @@ def test_tracking_error_is_the_tool_distance_mujoco_measures():
 
 
 def test_workers_and_reruns_give_identical_episodes(tiny_run, tmp_path):
-    """K = 1 twice and K = 2: bit-identical per-episode results (executed actions included)."""
+    """K = 1 twice and K = 2: bit-identical per-episode results (executed actions included); the
+    same for a batch of 2 under K = 1 and K = 2."""
     args = ("--episodes", "3", "--modes", "none", "cbf_fm+e2e")
     assert run_eval(tiny_run, tmp_path / "k1", *args) == 0
     assert run_eval(tiny_run, tmp_path / "k1_again", *args) == 0
@@ -189,6 +191,28 @@ def test_workers_and_reruns_give_identical_episodes(tiny_run, tmp_path):
     assert len(first) == 6 and len({e["actions_sha256"] for e in first}) > 1
     assert deterministic(tmp_path / "k1_again") == first
     assert deterministic(tmp_path / "k2") == first
+    assert run_eval(tiny_run, tmp_path / "b2", *args, "--batch", "2") == 0
+    assert run_eval(tiny_run, tmp_path / "b2k2", *args, "--batch", "2", "--workers", "2") == 0
+    assert len(deterministic(tmp_path / "b2")) == 6
+    assert deterministic(tmp_path / "b2k2") == deterministic(tmp_path / "b2")
+
+
+def test_a_seed_gives_the_same_episode_in_a_batch_and_alone(tiny_run, tmp_path):
+    """Batch 3 against batch 1 on the same seeds: each episode draws its noise from its own seed, so
+    outcome, steps and chunks are the same, and the simulator's h trace agrees up to the float32
+    rounding of the policy's batched matrix products (measured: ≤ 3e-8 here)."""
+    args = ("--episodes", "3", "--modes", "none", "cbf_fm+e2e")
+    assert run_eval(tiny_run, tmp_path / "b1", *args) == 0
+    assert run_eval(tiny_run, tmp_path / "b3", *args, "--batch", "3") == 0
+    alone, batched = deterministic(tmp_path / "b1"), deterministic(tmp_path / "b3")
+    assert [(e["mode"], e["seed"]) for e in batched] == [(e["mode"], e["seed"]) for e in alone]
+    for a, b in zip(alone, batched, strict=True):
+        for key in ("success", "safe", "steps", "chunks", "scenario"):
+            assert a[key] == b[key], (a["mode"], a["seed"], key)
+        assert b["min_h"] == pytest.approx(a["min_h"], abs=1e-6)
+        np.testing.assert_allclose(b["h"], a["h"], rtol=0, atol=1e-6)
+        np.testing.assert_allclose(b["tracking_error"], a["tracking_error"], rtol=0, atol=1e-6)
+    assert json.loads((tmp_path / "b3" / "results.json").read_text())["batch"] == 3
 
 
 def test_wilson_interval_matches_scipy():
@@ -255,13 +279,22 @@ def camera_run(tmp_path_factory):
         ((), [*FAST, "safety.barriers=[{type: sphere, center: [0.2, 0, 0.03], radius: 0.05, frame: elbow}]"],
          "safety.barriers[0].frame='elbow': robot 'so101' has no such frame"),
         (("--workers", "0"), FAST, "--workers=0"),
+        (("--batch", "0"), FAST, "--batch=0: expected at least 1"),
         (("--video", "5"), FAST, "--video 5: not an evaluated seed"),
     ],
-    ids=["chunk_size", "mode", "barrier_frame", "workers", "video_seed"],
+    ids=["chunk_size", "mode", "barrier_frame", "workers", "batch", "video_seed"],
 )
 def test_bad_input_fails_before_any_episode(tiny_run, tmp_path, capsys, extra, overrides, message):
     assert run_eval(tiny_run, tmp_path / "out", *extra, overrides=overrides) == 2
     assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_non_integer_batch_is_named(tiny_run, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        run_eval(tiny_run, tmp_path / "out", "--batch", "two")
+    assert exit_.value.code == 2
+    assert "argument --batch: invalid int value: 'two'" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
 
 
@@ -277,51 +310,77 @@ def test_checkpoint_for_another_robot_or_camera_set_is_refused(tiny_run, camera_
     assert not (tmp_path / "out").exists()
 
 
-def test_interrupt_keeps_finished_episodes(tiny_run, tmp_path, monkeypatch, four_modes):
-    """Ctrl-C during the third episode: both files are valid and hold the first two episodes,
-    identical to the same episodes of an uninterrupted run."""
+@pytest.mark.parametrize(
+    ("batch", "kept"),
+    [("1", [("none", 1000), ("cbf_fm", 1000)]), ("2", [("none", 1000), ("none", 1001)])],
+    ids=["unbatched", "batch2"],
+)
+def test_interrupt_keeps_finished_episodes(tiny_run, tmp_path, monkeypatch, four_modes, batch, kept):
+    """Ctrl-C before the third episode ends: both files are valid and hold the first two episodes,
+    identical to the same episodes of an uninterrupted run (for a batch of 2: one batch finished)."""
     import barrierflow.evaluation.runner as runner
 
-    calls = {"n": 0}
-    real = runner.run_episode
+    finished = {"n": 0}
+    real = runner.run_episodes
 
     def interrupted(*args, **kwargs):
-        calls["n"] += 1
-        if calls["n"] == 3:
-            raise KeyboardInterrupt
-        return real(*args, **kwargs)
+        for result in real(*args, **kwargs):
+            finished["n"] += 1
+            if finished["n"] == 3:
+                raise KeyboardInterrupt
+            yield result
 
-    monkeypatch.setattr(runner, "run_episode", interrupted)
+    if batch == "1":
+        reference = four_modes[0]
+    else:
+        reference = tmp_path / "uninterrupted"
+        assert run_eval(tiny_run, reference, "--episodes", "2", "--modes", *MODES, "--batch", batch) == 0
+    monkeypatch.setattr(runner, "run_episodes", interrupted)
     out = tmp_path / "out"
-    assert run_eval(tiny_run, out, "--episodes", "2", "--modes", *MODES) == 130
+    args = ("--episodes", "2", "--modes", *MODES, "--batch", batch)
+    assert run_eval(tiny_run, out, *args) == 130
     saved = json.loads((out / "results.json").read_text())
     assert saved["complete"] is False and len(saved["episodes"]) == 2
-    assert [r["episodes"] for r in saved["rows"]] == [1, 1]
-    assert [(e["mode"], e["seed"]) for e in saved["episodes"]] == [("none", 1000), ("cbf_fm", 1000)]
-    full = {(e["mode"], e["seed"]): e for e in deterministic(four_modes[0])}
+    assert [(e["mode"], e["seed"]) for e in saved["episodes"]] == kept
+    assert sum(r["episodes"] for r in saved["rows"]) == 2
+    full = {(e["mode"], e["seed"]): e for e in deterministic(reference)}
     assert all(full[(e["mode"], e["seed"])] == e for e in deterministic(out))
     # a torn last line (a crash mid-write) is dropped; --resume runs only the missing episodes
     with (out / "episodes.jsonl").open("a") as f:
         f.write('{"seed": 1000, "mo')
-    monkeypatch.setattr(runner, "run_episode", real)
-    assert run_eval(tiny_run, out, "--episodes", "2", "--modes", *MODES, "--resume") == 0
+    monkeypatch.setattr(runner, "run_episodes", real)
+    assert run_eval(tiny_run, out, *args, "--resume") == 0
     assert json.loads((out / "results.json").read_text())["complete"] is True
-    assert deterministic(out) == deterministic(four_modes[0])
+    assert deterministic(out) == deterministic(reference)
     assert run_eval(tiny_run, out, "--episodes", "3", "--modes", *MODES, "--resume") == 2  # other seeds
 
 
-def test_video_shows_the_modes_side_by_side(tiny_run, tmp_path):
+def read_video(path: Path) -> list[np.ndarray]:
     import av
 
+    with av.open(str(path)) as container:
+        return [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
+
+
+def test_video_shows_the_modes_side_by_side(tiny_run, tmp_path):
     assert run_eval(tiny_run, tmp_path, "--episodes", "1", "--modes", "none", "cbf_fm", "--video", "1000") == 0
-    with av.open(str(tmp_path / "videos" / "seed_1000.mp4")) as container:
-        frames = [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
+    frames = read_video(tmp_path / "videos" / "seed_1000.mp4")
     assert len(frames) == 17  # the reset frame and one per control step
     assert frames[0].shape == (240, 640, 3)
     assert not (tmp_path / ".frames").exists()
     # the two panels differ once the filter has acted (CBF-FM steers away from the zone)
     last = frames[-1].astype(int)
     assert np.abs(last[20:, :320] - last[20:, 320:]).mean() > 1.0
+
+
+def test_batched_video_films_each_episode_in_its_own_env(tiny_run, tmp_path):
+    """Seed 1001 plays in the second env of its batch: its video is its own episode, as unbatched."""
+    args = ("--episodes", "2", "--modes", "none", "cbf_fm", "--video", "1001")
+    assert run_eval(tiny_run, tmp_path / "b1", *args) == 0
+    assert run_eval(tiny_run, tmp_path / "b2", *args, "--batch", "2") == 0
+    alone, batched = (read_video(tmp_path / b / "videos" / "seed_1001.mp4") for b in ("b1", "b2"))
+    assert len(batched) == len(alone) == 17
+    assert max(np.abs(a.astype(int) - b.astype(int)).mean() for a, b in zip(alone, batched, strict=True)) < 0.5
 
 
 def test_gif_panels_follow_each_episode_and_hold_its_last_frame(tmp_path):
