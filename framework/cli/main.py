@@ -25,6 +25,7 @@ COMMANDS: dict[str, str] = {
     "collect": "barrierflow.cli.collect",
     "fit": "barrierflow.cli.fit",
     "eval": "barrierflow.cli.eval",
+    "export": "barrierflow.cli.export",
     "logs": "barrierflow.cli.logs",
 }
 

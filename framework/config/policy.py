@@ -30,6 +30,8 @@ from typing import TYPE_CHECKING, Any, Literal
 from barrierflow.config.base import ConfigError, from_dict
 
 if TYPE_CHECKING:
+    import torch
+
     from barrierflow.config.recipe import Recipe
     from barrierflow.flow import FlowPolicy
     from barrierflow.training import PolicyModule
@@ -77,7 +79,10 @@ class PolicyType:
     of a ``barrierflow fit`` run directory, or of the saved directory ``pretrained`` for
     policies kept in their own format); ``fit`` optionally names ``f(recipe, out, resume) ->
     summary`` for a policy that trains on its own data instead (the Maze2D planner; its
-    ``module`` is then None). Each is a ``"module:attribute"`` string, imported when called.
+    ``module`` is then None); ``export`` optionally names ``f(checkpoint) -> {name: tensor}``,
+    the tensors the sampling policy needs, which its ``loader`` also reads from a weights-only
+    checkpoint (``barrierflow export``; a type without one cannot be exported). Each is a
+    ``"module:attribute"`` string, imported when called.
     """
 
     name: str
@@ -85,6 +90,7 @@ class PolicyType:
     module: str | None
     loader: str
     fit: str | None = None
+    export: str | None = None
 
     def build_module(self, config: PolicyConfig, dataset_meta: Any) -> PolicyModule:
         """The trainable PolicyModule of ``config`` for the dataset described by ``dataset_meta``."""
@@ -101,6 +107,12 @@ class PolicyType:
         if self.fit is None:
             raise ValueError(f"policy.type={self.name!r} trains through the Trainer (it declares no own fit)")
         return _resolve(self.fit)(recipe, out, resume)
+
+    def sampling_weights(self, checkpoint: str | Path) -> dict[str, torch.Tensor]:
+        """The tensors the sampling policy of ``checkpoint`` uses (only for types that declare ``export``)."""
+        if self.export is None:
+            raise ValueError(f"policy.type={self.name!r} declares no weights-only export")
+        return _resolve(self.export)(checkpoint)
 
 
 _REGISTERED: dict[str, PolicyType] = {}

@@ -7,6 +7,10 @@ Layout of one checkpoint directory::
     rng.safetensors        torch/Python/NumPy RNG state of every rank ("rank<r>.<name>")
     state.json             step, optimizer/scheduler structure, module hparams, trainer info
 
+A weights-only checkpoint (``"weights_only": true`` in ``state.json``, written by
+:mod:`barrierflow.training.export`) holds only ``model.safetensors`` and ``state.json``: it
+samples and evaluates like the run it came from but cannot resume training.
+
 Everything is written into a hidden ``.tmp-…`` sibling and moved in place with one
 ``os.replace``, so a crash never leaves a partial ``step_*`` directory. A checkpoint damaged
 later (a truncated or emptied file) is skipped by :func:`latest_checkpoint` with a warning
@@ -51,7 +55,8 @@ def list_checkpoints(root: Path) -> list[Path]:
 
 def checkpoint_problem(path: Path) -> str | None:
     """Why the checkpoint directory ``path`` cannot be loaded (None when it can): an invalid
-    ``state.json``, or a safetensors file that is missing, truncated or has a bad header."""
+    ``state.json``, or a safetensors file that is missing, truncated or has a bad header (a
+    weights-only checkpoint needs only ``model.safetensors``)."""
     path = Path(path)
     try:
         state = read_json_file(path / "state.json", "checkpoint state")
@@ -59,11 +64,26 @@ def checkpoint_problem(path: Path) -> str | None:
         return str(err)
     if not isinstance(state, dict) or "step" not in state:
         return f"{str(path / 'state.json')!r}: no 'step'"
-    for name in TENSOR_FILES:
+    for name in tensor_files(state):
         problem = safetensors_problem(path / name)
         if problem:
             return problem
     return None
+
+
+def tensor_files(state: dict[str, Any]) -> tuple[str, ...]:
+    """The safetensors files a checkpoint with this ``state.json`` holds."""
+    return TENSOR_FILES[:1] if state.get("weights_only") else TENSOR_FILES
+
+
+def require_training_state(path: Path, state: dict[str, Any]) -> None:
+    """Raise a ValueError unless checkpoint ``path`` can resume training (a weights-only one
+    has no optimizer, scheduler or RNG state)."""
+    if state.get("weights_only"):
+        raise ValueError(
+            f"checkpoint {str(path)!r} is weights-only (made by `barrierflow export`): it has no optimizer "
+            "state to resume from; resume the original run directory, or train a new --out"
+        )
 
 
 def safetensors_problem(file: Path) -> str | None:
@@ -143,7 +163,7 @@ def save_checkpoint(
             **(extra or {}),
         }
         _write_json(tmp / "state.json", state)
-        _share_like_json(tmp)
+        share_like_json(tmp)
         if final.exists():  # re-saving the same step (e.g. after a resume): swap atomically
             old = root / f".old-{final.name}-{os.getpid()}"
             os.replace(final, old)
@@ -188,6 +208,7 @@ def load_checkpoint(
     if state.get("format") != FORMAT:
         got = state.get("format")
         raise ValueError(f"checkpoint {str(path)!r}: format {got}, expected {FORMAT}")
+    require_training_state(path, state)
     load_model(path, module)
     tensors = _load_tensors(path / "optimizer.safetensors")
     if optimizer is not None:
@@ -205,11 +226,11 @@ def _load_tensors(file: Path) -> dict[str, torch.Tensor]:
     return load_file(str(file))
 
 
-def _share_like_json(folder: Path) -> None:
+def share_like_json(folder: Path) -> None:
     """safetensors writes its files mode 0600: give them the mode a new JSON file gets."""
     mode = (folder / "state.json").stat().st_mode & 0o777
-    for name in TENSOR_FILES:
-        os.chmod(folder / name, mode)
+    for file in folder.glob("*.safetensors"):
+        os.chmod(file, mode)
 
 
 def check_writable(path: Path, flag: str) -> None:

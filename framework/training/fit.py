@@ -10,7 +10,8 @@ Run directory layout::
     summary.json                        steps, wall time, final loss and metrics
 
 A run directory belongs to one run (:func:`prepare_run_dir`): resuming refuses a recipe that
-differs from the run's ``config.json`` except in the keys of :data:`RESUME_SAFE`. The policy
+differs from the run's ``config.json`` except in the keys of :data:`RESUME_SAFE`, and a
+weights-only export (``barrierflow export``: no optimizer state). The policy
 module comes from the registry (:mod:`barrierflow.config.policy`), never from a type name here.
 """
 
@@ -57,12 +58,12 @@ def optim_settings(train: Any, defaults: OptimSettings) -> OptimSettings:
 
 def prepare_run_dir(out: Path, recipe: Recipe, resume: bool, overwrite: bool) -> None:
     """Refuse to mix runs in ``out`` (see the module docstring); ``overwrite`` empties it."""
-    from barrierflow.training.checkpoint import check_writable
+    from barrierflow.training import checkpoint as ckpt
     from barrierflow.training.lerobot_data import read_json_file
 
     if resume and overwrite:
         raise ValueError("--resume and --overwrite exclude each other")
-    check_writable(out, "--out")
+    ckpt.check_writable(out, "--out")
     if not (out.is_dir() and any(out.iterdir())):
         return
     if overwrite:
@@ -76,6 +77,9 @@ def prepare_run_dir(out: Path, recipe: Recipe, resume: bool, overwrite: bool) ->
         )
     if not (out / "config.json").is_file():
         raise ValueError(f"--resume: {str(out)!r} is not empty but has no config.json (not a `barrierflow fit` run)")
+    found = ckpt.latest_checkpoint(out)
+    if found is not None:
+        ckpt.require_training_state(found, ckpt.read_state(found))
     old = read_json_file(out / "config.json", "--resume: run config")
     diffs = recipe_differences(_typed(old), to_dict(recipe))
     if diffs:

@@ -56,4 +56,5 @@ POLICY = PolicyType(
     config=NativeConfig,
     module="barrierflow.policies.native.module:NativePolicyModule.from_dataset",
     loader="barrierflow.policies.native.module:load_flow_policy",
+    export="barrierflow.policies.native.module:sampling_weights",
 )

@@ -143,19 +143,32 @@ class NativePolicyModule(PolicyModule):
 
 def load_native_policy(checkpoint: str | Path) -> NativePolicy:
     """The sampling NativePolicy (EMA weights when trained with them) of a ``barrierflow fit``
-    checkpoint (or run directory), in eval mode."""
+    checkpoint (or run directory), in eval mode with gradients off (as the EMA copy always is,
+    so both forms run the same kernels). A weights-only checkpoint (``barrierflow export``)
+    holds that policy's own ``state_dict`` and loads into it directly."""
     from barrierflow.training import checkpoint as ckpt
 
     path = ckpt.latest_checkpoint(Path(checkpoint))
     if path is None:
         raise ValueError(f"checkpoint {str(checkpoint)!r}: no checkpoint found")
-    spec = ckpt.read_state(path).get("hparams", {}).get("native_spec")
+    state = ckpt.read_state(path)
+    spec = state.get("hparams", {}).get("native_spec")
     if spec is None:
         raise ValueError(f"checkpoint {str(path)!r} is not a native policy checkpoint")
     spec = {**spec, "policy": dataclasses.asdict(policy_config_from_dict(spec["policy"]))}
+    if state.get("weights_only"):
+        policy = NativePolicy(spec)
+        ckpt.load_model(path, policy)
+        return policy.requires_grad_(False).eval()
     module = NativePolicyModule(spec)
     ckpt.load_model(path, module)
-    return module.flow_policy().eval()
+    return module.flow_policy().requires_grad_(False).eval()
+
+
+def sampling_weights(checkpoint: str | Path) -> dict[str, torch.Tensor]:
+    """What a weights-only checkpoint keeps (the registry's ``export``): the ``state_dict`` of
+    the policy that samples, the EMA average when the run kept one, else the trained weights."""
+    return {k: v.detach().contiguous().clone() for k, v in load_native_policy(checkpoint).state_dict().items()}
 
 
 def load_flow_policy(config: NativeConfig, checkpoint: str | Path, pretrained: str | Path | None = None) -> Any:
