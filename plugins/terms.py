@@ -27,8 +27,8 @@ class Smoothing:
     barrier leaves the policy's chunk exactly as it is. With ``anchor`` (default) D starts at
     the current state, where the correction is zero (its first row is δ₀/dt): a detour ramps up
     from where the robot is instead of shifting the whole chunk, first waypoint included, out
-    of the servos' reach (``anchor`` has no effect on ``of="chunk"``). ``of="chunk"``: the paper's ``λ‖D y‖²`` (``eq_fm_cbf_const``), which
-    also low-passes the policy's own motion at every active step.
+    of the servos' reach (no effect on ``of="chunk"``). ``of="chunk"``: the paper's ``λ‖D y‖²``
+    (``eq_fm_cbf_const``), which also low-passes the policy's own motion at every active step.
     """
 
     weight: float
