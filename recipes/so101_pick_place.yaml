@@ -30,11 +30,15 @@ safety:
   kappa: 10000.0      # h is in m² for the sphere (r² ≈ 0.005): keep ln(H)/κ ≪ r²
   tau_s: 0.5
   condition: discrete
-  inflate: 0.015       # metres added to the barriers for the filter only: covers tracking error
+  inflate: 0.02        # metres added to the barriers for the filter only, from the measured tracking: the tool's
+                       # p95 tracking error under CBF-FM (12 mm) + one control step of tool travel at the
+                       # experts' speeds (~8 mm). Closed loop, CBF-FM, seeds 1000-1049: 0.015 gave 48/50 safe
   barriers:
     - {type: sphere, center: [0.22, 0.0, 0.03], radius: 0.07, frame: gripperframe}
   terms:               # eq_fm_cbf_const: smooth, speed-limited chunks the arm can track (units of the action)
-    - {type: smoothing, weight: 3000.0, dt: 0.0333333}   # of the correction: a detour, not a dent at one waypoint
+    - {type: smoothing, weight: 3000.0, dt: 0.0333333}   # of the correction: a detour, not a dent at one waypoint,
+    # anchored at the robot state (the default `anchor: true`): it ramps up from where the arm is. Unanchored, the
+    # detour shifted whole chunks, first waypoint included (first tool steps of 36-289 mm on risky chunks)
     # weight measured in closed loop (CBF-FM, seeds 1000-1049, shipped checkpoint; unfiltered 39/50 success):
     # 30: 48/50 safe, 39/50 success; 300: 49/50, 38/50; 1000: 49/50, 39/50; 3000: 50/50, 38/50
     # optional from-state speed limit (tested in tests/plugins/test_recipe_safety.py); measured in closed loop
