@@ -6,13 +6,14 @@ import math
 import numbers
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 import torch
 
 from barrierflow.flow import SamplerCallback, StepContext
+from barrierflow.flow.trace import SampleTrace
 from barrierflow.kinematics import Kinematics
 from barrierflow.plugins.aggregate import chunk_barrier, chunk_barrier_value
 from barrierflow.plugins.barriers.base import Barrier
@@ -47,13 +48,17 @@ class CBFFM(SamplerCallback):
     structured active-set solver. If the box makes the barrier row infeasible the row is
     relaxed with a large quadratic slack weight (``relax_weight``), flagged RELAXED and
     counted in ``trace.summary["cbf_relaxed_steps"]``; a vanishing ∇h (Corollary 1's
-    singular case) is flagged SINGULAR and counted — never a crash or NaN.
+    singular case) is flagged SINGULAR and counted — never a crash or NaN. ``pinned`` names
+    waypoints the sampler inpaints (a planner's start and goal): the discrete step's QP holds them
+    (:class:`~barrierflow.plugins.qp.CutRows`), so its smoothing and its certificate see the chunk
+    the sampler returns instead of ends that the inpainting then moves back.
 
     When the chunk is unsafe at τ_s (h < 0, noise inside an obstacle) both conditions only
     *approach* the safe set (h_{k+1} ≥ (1 − αΔτ)h_k with h < 0 stays negative).
-    ``recovery="finite_time"`` instead demands that h climb linearly to ``margin`` within
-    the remaining steps (discrete: target h_k + (margin − h_k)/K_left; continuous: rate
-    (margin − h)/(1 − τ)), reported per step as ``cbf_recovering``.
+    ``recovery="finite_time"`` instead demands a linear climb to ``margin`` within the remaining
+    steps (continuous: rate (margin − h)/(1 − τ) on h; discrete: target m_k + (margin − m_k)/K_left
+    on the exact minimum m over waypoints, from the first unsafe step on, the discrete step's rule
+    for every waypoint), reported per step as ``cbf_recovering``.
 
     A chunk that is inside the barrier while the flow is carrying it out — the flow's own
     prediction of the final chunk, z + (1 − τ)v (in the box), is safe — is left to the flow
@@ -79,6 +84,7 @@ class CBFFM(SamplerCallback):
         recovery: Recovery = "none",
         margin: float = 0.0,
         relax_weight: float = 1e8,
+        pinned: Sequence[int] = (),
     ) -> None:
         barriers = [barriers] if isinstance(barriers, Barrier) else list(barriers)
         if not barriers:
@@ -103,6 +109,8 @@ class CBFFM(SamplerCallback):
             raise ValueError(f"CBFFM(sqp_iters={sqp_iters!r}): expected an integer >= 1")
         if not _finite_number(margin) or margin < 0:
             raise ValueError(f"CBFFM(margin={margin!r}): expected a number >= 0")
+        if any(isinstance(i, bool) or not isinstance(i, numbers.Integral) for i in pinned):
+            raise ValueError(f"CBFFM(pinned={list(pinned)!r}): expected waypoint indices")
         self.barriers = barriers
         self.kinematics = kinematics
         self.alpha = float(alpha)
@@ -113,6 +121,10 @@ class CBFFM(SamplerCallback):
         self.recovery = recovery
         self.margin = float(margin)
         self.smoothing, self.box = _split_terms(terms)
+        self.pinned = tuple(int(i) for i in pinned)
+        if self.pinned and (condition != "discrete" or self.box is not None):
+            raise ValueError(f"CBFFM(pinned={list(self.pinned)}): pinned waypoints need condition='discrete' and "
+                             "no VelocityBox")
         # Shared by every run of this instance and never changed after this: per-run state lives in
         # ``ctx.scratch`` (:class:`_Run`), so one instance may serve interleaved samplers.
         self.qp = None
@@ -161,6 +173,15 @@ class CBFFM(SamplerCallback):
         run.kin_s += time.perf_counter() - t0
         return out
 
+    def _timed_levels(self, run: _Run, q: torch.Tensor, kin: Kinematics) -> tuple[torch.Tensor, torch.Tensor]:
+        """The chunk barrier h(z) (``eq_log_exp``) and the exact minimum over waypoints and barriers (B,),
+        from one evaluation of the waypoints."""
+        t0 = time.perf_counter()
+        per_waypoint = self.waypoint_h(q, kin)
+        out = chunk_barrier_value(per_waypoint, self.kappa), per_waypoint.flatten(1).amin(1)
+        run.kin_s += time.perf_counter() - t0
+        return out
+
     # -- hooks --------------------------------------------------------------------------
     def on_sample_start(self, ctx: StepContext) -> None:
         if self.condition == "discrete" and self.alpha * ctx.dtau >= 1.0:
@@ -168,15 +189,15 @@ class CBFFM(SamplerCallback):
                 f"CBFFM(alpha={self.alpha}): the discrete condition needs alpha·Δτ < 1, "
                 f"got {self.alpha * ctx.dtau:.3g} with {ctx.num_steps} steps; lower alpha or add steps"
             )
-        kin = self._kin(ctx)
         box_steps = None
         if self.box is not None:
             box_steps = tuple(b * self.box.dt for b in self.box.bounds(ctx.action_space.dim))
             if self.box.from_state and ctx.robot_state is None:
                 raise ValueError("VelocityBox(from_state=True): pass robot_state= to Sampler.sample")
+        self._kin(ctx).check_q(ctx.action_space.to_physical(ctx.z))  # fail before the first step
         first_active = next((k for k in range(ctx.num_steps) if k * ctx.dtau >= self.tau_s - 1e-9), ctx.num_steps)
-        h0 = self.chunk_h(ctx.action_space.to_physical(ctx.z).to(torch.float64), kin)
-        ctx.scratch[self._scratch_key] = _Run(first_active, box_steps, h0)
+        zero = torch.zeros(ctx.batch_size, dtype=torch.float64, device=ctx.z.device)
+        ctx.scratch[self._scratch_key] = _Run(first_active, box_steps, zero)
 
     def _run(self, ctx: StepContext) -> _Run:
         run = ctx.scratch.get(self._scratch_key)
@@ -190,31 +211,42 @@ class CBFFM(SamplerCallback):
         space = ctx.action_space
         q = space.to_physical(ctx.z).to(torch.float64)
         if ctx.step < run.first_active:
-            if ctx.step > 0:
-                run.track_decay(self.chunk_h(q, kin), ctx.dtau)
-            ctx.trace.log("h", run.h_prev)
-            ctx.trace.log("active", torch.zeros_like(run.h_prev, dtype=torch.bool))
+            run.pending.append(ctx.z)  # h of the iterates before τ_s: evaluated in one batch at τ_s
+            ctx.trace.log("active", run.zero > 0)
             return None
         t0 = time.perf_counter()
         run.kin_s, run.cuts = 0.0, 0
-        if self.condition == "continuous":
-            h, grad = self._timed_h_and_grad(run, q, kin)
-        else:  # the discrete condition linearises at the next iterate, not here: no Jacobian needed
-            h, grad = self._timed_h(run, q, kin), None
-        if run.h_tau_s is None:
-            if ctx.step > 0:
-                run.track_decay(h, ctx.dtau)
-            run.h_tau_s = h
-        run.active_steps += 1
         dq = space.velocity_to_physical(ctx.v).to(torch.float64)
         y0 = q + dq * ctx.dtau
         start = ctx.robot_state.to(torch.float64) if self.box is not None and self.box.from_state else None
-        passing = self._passing_through(run, q, dq, h, ctx, kin, start)
+        if self.condition == "continuous":
+            h, grad = self._timed_h_and_grad(run, q, kin)
+            self._settle(run, ctx, kin, h)
+            passing = self._passing_through(run, q, dq, h, ctx, kin, start)
+        else:
+            # The discrete condition needs no Jacobian here: h of the chunk, of the flow's prediction
+            # (pass-through) and of the terms-only iterate (first cut), with the iterates before τ_s
+            # at the first active step, in one batched evaluation.
+            cuts, free, base, solve_s = self._terms_only(run, y0, ctx.dtau, start)
+            x1 = q + (1.0 - ctx.tau) * dq
+            chunks = [q, x1, base]
+            if run.pending:
+                chunks.insert(0, ctx.action_space.to_physical(torch.cat(run.pending)).to(torch.float64))
+            soft, exact = (x.view(-1, ctx.batch_size) for x in self._timed_levels(run, torch.cat(chunks), kin))
+            h = soft[-3]
+            self._settle(run, ctx, kin, h, soft[:-3])
+            passing = self._passing_through(run, q, dq, h, ctx, kin, start, x1=(x1, soft[-2]))
+        run.active_steps += 1
         recovering = (h < 0) & ~passing if self.recovery == "finite_time" else torch.zeros_like(h, dtype=torch.bool)
+        if self.condition == "discrete":  # once unsafe, a chunk climbs by its exact minimum to the end
+            run.recovering = run.recovering | recovering
+            recovering = run.recovering & ~passing
         if self.condition == "continuous":
             result, y, residual, solve_s = self._continuous_step(run, ctx, q, h, grad, y0, recovering, passing, start)
         else:
-            result, y, residual, solve_s = self._discrete_step(run, ctx, kin, h, y0, recovering, passing, start)
+            result, y, residual, solve_s = self._discrete_step(
+                run, ctx, kin, h, exact[-3], y0, recovering, passing, start, cuts, free, (base, soft[-1], exact[-1]),
+                solve_s)
         run.relaxed += (result.status == RELAXED).long()
         run.singular += (result.status == SINGULAR).long()
         delta_phys = (y - y0) / ctx.dtau
@@ -235,7 +267,20 @@ class CBFFM(SamplerCallback):
         ctx.trace.log("cbf_passing", passing)
         return space.velocity_from_physical(delta_phys).to(ctx.v.dtype)
 
-    def _passing_through(self, run, q, dq, h, ctx, kin, start) -> torch.Tensor:
+    def _settle(self, run: _Run, ctx: StepContext, kin: Kinematics, h: torch.Tensor | None,
+                h_before: torch.Tensor | None = None) -> None:
+        """Once, at the first active step (``h`` its chunk's h) or at the end (None: never active): h of the
+        iterates before τ_s (``h_before`` (k_s, B), or evaluated here) into the run and the trace."""
+        if run.h_start is not None:
+            return
+        if h_before is None:
+            h_before = run.zero[:0, None].expand(0, ctx.batch_size)
+            if run.pending:
+                z = ctx.action_space.to_physical(torch.cat(run.pending)).to(torch.float64)
+                h_before = self._timed_levels(run, z, kin)[0].view(-1, ctx.batch_size)
+        run.settle(h_before, h, ctx.trace, ctx.dtau)
+
+    def _passing_through(self, run, q, dq, h, ctx, kin, start, x1=None) -> torch.Tensor:
         """Samples (B,) inside the barrier (h < 0) whose flow already carries them out: the flow's own
         prediction of the final chunk, x̂₁ = z + (1 − τ)v — projected into the velocity box when
         outside it, where the box, not the flow, decides where the chunk ends — is safe (h ≥ margin).
@@ -244,17 +289,16 @@ class CBFFM(SamplerCallback):
         pushes it back along ∇h against a flow that would pass through the zone, and the push
         outlives the step: the filter then ends unsafe a chunk the unfiltered flow ends safe
         (issue 14). At the last step x̂₁ is the Euler iterate itself, so the gate is exact there.
+        ``x1``: the unprojected prediction and its h, when already evaluated.
         """
         inside = h < 0
-        if self.condition == "discrete" and not bool(inside.any()):
-            return inside  # the discrete condition syncs anyway: spare the prediction's kinematics
-        x1 = q + (1.0 - ctx.tau) * dq
+        x1, h_x1 = (q + (1.0 - ctx.tau) * dq, None) if x1 is None else x1
         if self.box is not None:
             outside_box = inside & ~self._in_box(run, x1, start)
             if bool(outside_box.any()):
                 boxed = self.qp.solve(x1, torch.zeros_like(x1), torch.full_like(h, -1.0), ctx.dtau, start=start).y
-                x1 = torch.where(outside_box[:, None, None], boxed, x1)
-        return inside & (self._timed_h(run, x1, kin) >= self.margin)
+                x1, h_x1 = torch.where(outside_box[:, None, None], boxed, x1), None
+        return inside & ((self._timed_h(run, x1, kin) if h_x1 is None else h_x1) >= self.margin)
 
     def _continuous_step(self, run, ctx, q, h, grad, y0, recovering, passing, start):
         """``eq_fm_cbf``: ∂h/∂z·(v + δ) ≥ −α h, one row at the current chunk (none when passing through)."""
@@ -267,17 +311,44 @@ class CBFFM(SamplerCallback):
         result, solve_s = self._solve(run, y0, grad, b, ctx.dtau, start)
         return result, result.y, None, solve_s
 
-    def _discrete_step(self, run, ctx, kin, h, y0, recovering, passing, start):
-        """h(z_{k+1}) ≥ (1 − αΔτ) h(z_k) on the Euler iterate, by cutting planes from z + vΔτ.
+    def _terms_only(self, run, y0, dtau, start):
+        """The step's QP (its cut rows, empty) and the terms-only iterate: the QP without a barrier row,
+        y0 itself unless a box or the paper's chunk smoothing moves it (then also its result)."""
+        t0 = time.perf_counter()
+        # Rows only grow within the step: the QP keeps each row's share of the solve (CutRows).
+        cuts = (self.qp or self._cut_qp).rows(y0, dtau, start=start, warm_start=run.warm, pinned=self.pinned)
+        free = None
+        if (self.smoothing is None or self.smoothing.of == "correction") and bool(self._in_box(run, y0, start).all()):
+            base = y0  # the terms-only QP's solution is y0 itself: no solve
+        else:
+            free = cuts.terms_only()
+            run.warm, base = cuts.warm, free.y
+        return cuts, free, base, time.perf_counter() - t0
 
-        The first linearisation is at the terms-only iterate (the QP without a barrier row:
-        y0 itself unless a box or the paper's chunk smoothing moves it); a step whose
-        iterate already meets the target needs no cut.
+    def _discrete_step(self, run, ctx, kin, h, exact, y0, recovering, passing, start, cuts, free, base_levels,
+                       solve_s):
+        """h(z_{k+1}) ≥ (1 − αΔτ) h(z_k) on the Euler iterate, by cutting planes from z + vΔτ (``exact``: the
+        exact minimum over waypoints of z_k, the level a recovering chunk climbs by).
+
+        The first linearisation is at the terms-only iterate (``base_levels``: it, its h and its exact
+        minimum); a step whose iterate already meets the target needs no cut.
+
+        A recovering chunk (finite-time recovery; h < 0 at this or an earlier active step, not passing
+        through) is held to the exact minimum m(z) = min over waypoints and barriers instead,
+        m(z_{k+1}) ≥ max((1 − αΔτ) m_k, m_k + (margin − m_k)/K_left): the worst waypoint climbs
+        linearly to the margin, which the last step demands of every waypoint of the returned chunk, and
+        decays from above it no faster than the paper's (1 − αΔτ). Its cuts still linearise the soft-min h ≤ m
+        (``eq_log_exp``; Theorem 1) plus the gap m − h where it is taken, aimed at that target, and stop
+        at the first iterate whose every waypoint meets it; a chunk safe throughout keeps the paper's soft-min chain
+        h(z₁) ≥ (1 − αΔτ)^K h(z_{τ_s}). Paced on h instead, a recovering chunk's early targets are
+        vacuous (a sphere's m ≥ −1 while the soft-min of a plan through it falls below −1: nothing
+        moves until the last steps) and its cuts converge slowly on the soft-min near h = 0.
         """
         target = (1.0 - self.alpha * ctx.dtau) * h
         if self.recovery == "finite_time":
-            left = ctx.num_steps - ctx.step
-            target = torch.where(recovering, torch.maximum(target, h + (self.margin - h) / left), target)
+            climb = torch.maximum((1.0 - self.alpha * ctx.dtau) * exact,
+                                  exact + (self.margin - exact) / (ctx.num_steps - ctx.step))
+            target = torch.where(recovering, climb, target)
         target = torch.where(passing, -math.inf, target)
         if start is not None:
             # A from-state box keeps the chunk near the robot: the level that holding the state
@@ -288,33 +359,28 @@ class CBFFM(SamplerCallback):
         # Cuts aim a hair above the target: for a concave h the linearisation over-estimates
         # h, and the small lift absorbs that once the iterates are close.
         lifted = target + 1e-7 * (1 + torch.where(passing, 0.0, target).abs())
-        keep = (~passing)[:, None, None] if bool(passing.any()) else None  # None: every sample gets its rows
-        t0 = time.perf_counter()
-        # Rows only grow within the step: the QP keeps each row's share of the solve (CutRows).
-        cuts = (self.qp or self._cut_qp).rows(y0, ctx.dtau, start=start, warm_start=run.warm)
-        free = None
-        if (self.smoothing is None or self.smoothing.of == "correction") and bool(self._in_box(run, y0, start).all()):
-            base = y0  # the terms-only QP's solution is y0 itself: no solve
-        else:
-            free = cuts.terms_only()
-            run.warm, base = cuts.warm, free.y
-        solve_s = time.perf_counter() - t0
-        y, h_y, g_y = base, self._timed_h(run, base, kin), None  # the Jacobian only once a cut is needed
-        result = None
-        for cut in range(self.sqp_iters):
-            unmet = h_y < target
+        def level(y_: torch.Tensor) -> torch.Tensor:  # what the step certifies: m for recovering chunks, else h
+            soft, exact = self._timed_levels(run, y_, kin)
+            return torch.where(recovering, exact, soft)
+
+        y, soft_y, exact_y = base_levels
+        level_y, result = torch.where(recovering, exact_y, soft_y), None
+        for _ in range(self.sqp_iters):
+            unmet = level_y < target
             if not bool(unmet.any()) or (result is not None and bool((result.status[unmet] == RELAXED).all())):
                 break  # met, or every unmet sample's cut is incompatible with the box: more cuts won't help
-            if g_y is None:
-                h_y, g_y = self._timed_h_and_grad(run, y, kin)
-            # Keep every linearisation, so a soft-min that switches waypoints between
-            # iterates keeps the earlier ones satisfied.
-            a, b = g_y, lifted - h_y + (g_y * y).flatten(1).sum(1)
-            if keep is not None:  # the row 0 ≥ −1 (always met) for the samples passing through
-                a, b = a * keep, torch.where(passing, -1.0, b)
+            h_y, g_y = self._timed_h_and_grad(run, y, kin)  # the Jacobian only once a cut is needed
+            # Keep every linearisation, so a soft-min that switches waypoints between iterates keeps the
+            # earlier ones satisfied. A recovering chunk's cut aims h at the target less the gap m − h at y:
+            # the linearised h + gap then models m, and the cut asks m for the target, not the gap above it
+            # (which, step after step, would ratchet m up and the chunk away from the flow).
+            aim = lifted - torch.where(recovering, level_y - h_y, 0.0)
+            a, b = g_y, aim - h_y + (g_y * y).flatten(1).sum(1)
+            if bool(passing.any()):  # the row 0 ≥ −1 (always met) for the samples passing through
+                a, b = a * (~passing)[:, None, None], torch.where(passing, -1.0, b)
             t0 = time.perf_counter()
             cuts.add(a, b)
-            if self.qp is None and len(cuts) == 1:
+            if self.qp is None and len(cuts) == 1 and not self.pinned:
                 result = project_halfspace(y0, a, b)  # one row, no terms: the closed form eq_qp_sol
             else:
                 result = cuts.solve()
@@ -322,18 +388,14 @@ class CBFFM(SamplerCallback):
             solve_s += time.perf_counter() - t0
             run.cuts += 1
             y = result.y
-            if cut + 1 < self.sqp_iters:
-                h_y, g_y = self._timed_h_and_grad(run, y, kin)
-            else:  # the last cut: no linearisation follows, h alone (bit-identical to h_and_grad's)
-                h_y = self._timed_h(run, y, kin)
+            level_y = level(y)
         if result is None:  # no cut was needed
             result = free if free is not None else project_halfspace(y0, torch.zeros_like(y0), torch.full_like(h, -1.0))
-        if ctx.robot_state is not None and bool((h_y < target).any()):
-            y, h_y = self._brake(run, y, h_y, target, ctx.robot_state.to(y), kin)
-        run.h_last = h_y
+        if ctx.robot_state is not None and bool((level_y < target).any()):
+            y, level_y = self._brake(run, y, level_y, target, ctx.robot_state.to(y), kin, recovering)
         if ctx.step == ctx.num_steps - 1:
             y = self._brake_final(run, y, ctx.robot_state, kin)
-        return result, y, torch.relu(target - h_y), solve_s
+        return result, y, torch.relu(target - level_y), solve_s
 
     def _exact_min(self, run: _Run, q: torch.Tensor, kin: Kinematics) -> torch.Tensor:
         """The exact minimum over waypoints and barriers (B,): what the executed chunk must keep ≥ 0."""
@@ -382,15 +444,21 @@ class CBFFM(SamplerCallback):
         steps = torch.diff(y if start is None else torch.cat([start[:, None], y], 1), dim=1)
         return ((steps >= lo) & (steps <= hi)).flatten(1).all(1)
 
-    def _brake(self, run: _Run, y: torch.Tensor, h_y: torch.Tensor, target: torch.Tensor, state: torch.Tensor,
-               kin: Kinematics, grid: int = 8) -> tuple[torch.Tensor, torch.Tensor]:
+    def _brake(self, run: _Run, y: torch.Tensor, level_y: torch.Tensor, target: torch.Tensor, state: torch.Tensor,
+               kin: Kinematics, recovering: torch.Tensor, grid: int = 8) -> tuple[torch.Tensor, torch.Tensor]:
         """Where the cuts leave the target unmet, slow the chunk down towards holding the robot's
-        state: y(t) = hold + t(y − hold) with the largest t ∈ {0, 1/grid, …, 1} whose exact h meets
-        min(target, h(hold)). Holding is in every box that contains 0 and is safe whenever the
-        state is, so a chunk from a safe state always ends certified (counted as ``cbf_braked``)."""
-        cand, h_cand, pick = self._slow_down(y, state, lambda c: self._timed_h(run, c, kin),
-                                             lambda h_t: torch.minimum(target, h_t[:, -1]), grid)
-        unmet = h_y < target
+        state: y(t) = hold + t(y − hold) with the largest t ∈ {0, 1/grid, …, 1} whose exact level
+        (h, or the exact minimum where ``recovering``) meets min(target, level(hold)). Holding is in
+        every box that contains 0 and is safe whenever the state is, so a chunk from a safe state
+        always ends certified (counted as ``cbf_braked``)."""
+        per_candidate = recovering.repeat_interleave(grid + 1)
+
+        def level(c: torch.Tensor) -> torch.Tensor:
+            soft, exact = self._timed_levels(run, c, kin)
+            return torch.where(per_candidate, exact, soft)
+
+        cand, h_cand, pick = self._slow_down(y, state, level, lambda h_t: torch.minimum(target, h_t[:, -1]), grid)
+        unmet = level_y < target
         pick = torch.where(unmet, pick, torch.zeros_like(pick))
         run.braked += (pick > 0).long()
         rows = torch.arange(y.shape[0])
@@ -413,6 +481,7 @@ class CBFFM(SamplerCallback):
         q = ctx.action_space.to_physical(ctx.z).to(torch.float64)
         per_waypoint = self.waypoint_h(q, kin)
         h_end = chunk_barrier_value(per_waypoint, self.kappa)
+        self._settle(run, ctx, kin, None)
         tau_s = run.first_active * ctx.dtau
         start_level = run.h_start - run.decay * tau_s
         k_active = run.active_steps
@@ -451,31 +520,38 @@ class _Run:
 
     first_active: int  # the first step with τ ≥ τ_s
     box_steps: tuple[torch.Tensor, torch.Tensor] | None  # per-waypoint step limits of the box
-    h_start: torch.Tensor  # h of the noise (B,)
-    h_prev: torch.Tensor = None
+    zero: torch.Tensor  # (B,) float64 zeros on the chunks' device
+    pending: list[torch.Tensor] = field(default_factory=list)  # the iterates before τ_s (policy space)
+    h_start: torch.Tensor | None = None  # h of the noise (B,)
     h_tau_s: torch.Tensor | None = None
     decay: torch.Tensor = None  # empirical worst-case decay rate M of h before τ_s (Theorem 3)
     relaxed: torch.Tensor = None
     singular: torch.Tensor = None
     braked: torch.Tensor = None
     unmet: torch.Tensor = None
-    h_last: torch.Tensor | None = None  # the discrete condition's exact h of its last iterate
     h_hold: torch.Tensor | None = None  # h of the chunk that holds the robot state
     exact_last: torch.Tensor | None = None  # exact min over waypoints and barriers of the returned chunk
+    recovering: torch.Tensor = None  # (B,) chunks held to the exact-minimum climb (discrete condition)
     active_steps: int = 0
     warm: tuple | None = None  # the QP's last active set
     kin_s: float = 0.0  # this step's time in barrier evaluations
     cuts: int = 0  # this step's cutting planes (discrete condition)
 
     def __post_init__(self) -> None:
-        self.h_prev = self.h_start
-        self.decay = torch.zeros_like(self.h_start)
-        self.relaxed = torch.zeros_like(self.h_start, dtype=torch.long)
+        self.decay = self.zero
+        self.relaxed = torch.zeros_like(self.zero, dtype=torch.long)
         self.singular, self.braked, self.unmet = (torch.zeros_like(self.relaxed) for _ in range(3))
+        self.recovering = torch.zeros_like(self.zero, dtype=torch.bool)
 
-    def track_decay(self, h_now: torch.Tensor, dtau: float) -> None:
-        self.decay = torch.maximum(self.decay, -(h_now - self.h_prev) / dtau)
-        self.h_prev = h_now
+    def settle(self, h_before: torch.Tensor, h_tau_s: torch.Tensor | None, trace: SampleTrace, dtau: float) -> None:
+        """h of the iterates z_0 … z_{k_s − 1} before τ_s (``h_before`` (k_s, B)) and at τ_s (None: never active):
+        h_start, each inactive step's trace ``h`` and M = max(0, max_k −(h_k − h_{k−1})/Δτ) (Theorem 3)."""
+        for k, h_k in enumerate(h_before):
+            trace.steps[k]["h"] = h_k
+        seq = h_before if h_tau_s is None else torch.cat([h_before, h_tau_s[None]])
+        self.h_start, self.h_tau_s, self.pending = seq[0], h_tau_s, []
+        if len(seq) > 1:
+            self.decay = torch.relu(-torch.diff(seq, dim=0) / dtau).amax(0)
 
 
 def _finite_number(x: object) -> bool:

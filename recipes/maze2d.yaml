@@ -43,7 +43,8 @@ safety:
   tau_s: 0.7            # the plan's route is formed by then; the chunk smoothing below bends it around
   condition: discrete
   recovery: finite_time
-  margin: 0.02
+  margin: 0.1           # the climb's end level: at 256 steps a plan held at 0.02 is torn by the last step's correction
+  pinned: [0, -1]       # the planner's inpainted start and goal: the QP holds them, its smoothing sees the true ends
   barriers:
     - {type: sphere, center: [4.5, 5.3], radius: 1.0}
     - {type: superellipse, center: [1.5, 4.8], order: 4, radius: 1.0}

@@ -22,6 +22,8 @@ class SafetyConfig:
     ``inflate`` (metres) enlarges the built-in barriers for the filter only — spheres by a
     larger radius, walls by a shifted offset — so that a position controller's tracking error
     does not carry the executed arm across the true boundary the simulator measures.
+    ``pinned``: waypoints the sampler inpaints (the maze planner's start and goal, ``[0, -1]``),
+    held by CBF-FM's QP.
     """
 
     method: Literal["none", "cbf_fm", "e2e_cbf"] = "cbf_fm"
@@ -32,6 +34,7 @@ class SafetyConfig:
     recovery: Literal["none", "finite_time"] = "finite_time"
     margin: float = 0.0
     sqp_iters: int = 8
+    pinned: list[int] = field(default_factory=list)
     dt: float = 1.0 / 30.0
     inflate: float = 0.0
     barriers: list[dict[str, Any]] = field(default_factory=list)
@@ -84,6 +87,7 @@ class SafetyConfig:
             recovery=self.recovery,
             margin=self.margin,
             sqp_iters=self.sqp_iters,
+            pinned=self.pinned,
         )
 
     def _inflated(self, spec: dict[str, Any]) -> dict[str, Any]:

@@ -42,6 +42,12 @@ def per_waypoint(param: torch.Tensor, like: torch.Tensor, trailing: int) -> torc
     )
 
 
+def sum_last(x: torch.Tensor) -> torch.Tensor:
+    """``x.sum(-1)`` as a matrix-vector product: torch's CPU reduction over a last axis of 2 or 3 costs
+    ~10× as much on chunks of a few hundred waypoints, and the barriers evaluate every cut."""
+    return x @ x.new_ones(x.shape[-1])
+
+
 class Barrier(ABC):
     """A control barrier h(q) ≥ 0 on the position of one kinematic frame.
 

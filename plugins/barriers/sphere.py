@@ -7,7 +7,7 @@ from collections.abc import Sequence
 
 import torch
 
-from barrierflow.plugins.barriers.base import Barrier, as_param, per_waypoint
+from barrierflow.plugins.barriers.base import Barrier, as_param, per_waypoint, sum_last
 
 
 class SphereBarrier(Barrier):
@@ -38,12 +38,12 @@ class SphereBarrier(Barrier):
 
     def h_task(self, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         diff = self._offset(p)
-        return (diff * diff).sum(-1) - self.radius**2, 2.0 * diff
+        return sum_last(diff * diff) - self.radius**2, 2.0 * diff
 
     def h_value(self, p: torch.Tensor) -> torch.Tensor:
         """``eq_spherical_barrier`` without its gradient."""
         diff = self._offset(p)
-        return (diff * diff).sum(-1) - self.radius**2
+        return sum_last(diff * diff) - self.radius**2
 
     def _offset(self, p: torch.Tensor) -> torch.Tensor:
         c = per_waypoint(self.center, p, 1)

@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 import torch
 
-from barrierflow.plugins.barriers.base import Barrier, as_param, per_waypoint
+from barrierflow.plugins.barriers.base import Barrier, as_param, per_waypoint, sum_last
 
 
 class SuperellipseBarrier(Barrier):
@@ -35,12 +35,12 @@ class SuperellipseBarrier(Barrier):
     def h_task(self, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         d = self._scaled(p)
         d_last = d ** (self.order - 1)  # shared by h and its gradient
-        return (d_last * d).sum(-1) - 1.0, d_last * (self.order / self.radius)
+        return sum_last(d_last * d) - 1.0, d_last * (self.order / self.radius)
 
     def h_value(self, p: torch.Tensor) -> torch.Tensor:
         """h without its gradient (the same arithmetic as :meth:`h_task`: bit-identical values)."""
         d = self._scaled(p)
-        return (d ** (self.order - 1) * d).sum(-1) - 1.0
+        return sum_last(d ** (self.order - 1) * d) - 1.0
 
     def _scaled(self, p: torch.Tensor) -> torch.Tensor:
         c = per_waypoint(self.center, p, 1)

@@ -91,7 +91,7 @@ def test_every_mode_end_to_end_through_the_cli(tiny_run, capsys):
 
 @pytest.mark.parametrize("smoothing", [False, True])
 def test_recipe_cbf_fm_detours_a_plan_through_the_circle_instead_of_tearing_it(smoothing):
-    """A flow towards a straight plan through the circle (0.3 off its centre), pinned at both ends.
+    """A flow towards a straight plan through the circle (0.09 off its centre), pinned at both ends.
 
     Without the recipe's chunk smoothing the per-waypoint push along ∇h squeezes the crossing
     segment to its entry and exit points and leaves a jump across the obstacle (a trap); with it
@@ -111,7 +111,7 @@ def test_recipe_cbf_fm_detours_a_plan_through_the_circle_instead_of_tearing_it(s
     space = load_planner(MazeSettings().checkpoint).action_space
     circle = SphereBarrier([4.5, 5.3], 1.0)
     kin = PointKinematics(2)
-    ends = torch.tensor([[3.2, 2.3], [5.2, 8.3]], dtype=torch.float64)  # crosses 0.3 from the centre
+    ends = torch.tensor([[3.4, 2.3], [5.4, 8.3]], dtype=torch.float64)  # crosses 0.09 from the centre
     line = ends[0] + torch.linspace(0, 1, 384, dtype=torch.float64)[:, None] * (ends[1] - ends[0])
     target = space.from_physical(line[None]).float()
 
@@ -126,3 +126,43 @@ def test_recipe_cbf_fm_detours_a_plan_through_the_circle_instead_of_tearing_it(s
     m = plan_metrics(space.to_physical(z.double())[0].numpy(), z[0].double().numpy(), [circle], 0.2, 0.01)
     assert m["bs"][0] >= 0
     assert m["trap"] is not smoothing
+
+
+@pytest.mark.parametrize("pinned", [False, True])
+def test_recipe_cbf_fm_holds_the_inpainted_goal_in_its_qp(pinned):
+    """The trap the planner leaves: its free waypoints stop short of the inpainted goal (≈ 1 unit, as the
+    shipped planner's do in cell (7, 8)), so the plan jumps onto the goal. The recipe's CBF-FM holds the
+    pinned start and goal in its QP (``safety.pinned: [0, -1]``): its chunk smoothing then spreads the gap
+    over the last waypoints (no jump > 0.20); without the pins the smoothing also moves the goal, which the
+    inpainting then moves back, and the jump stays. The pinned ends are exact either way."""
+    import dataclasses
+
+    from barrierflow.evaluation.maze import mode_callbacks
+    from barrierflow.flow import Sampler
+    from barrierflow.flow.inpaint import Inpaint
+    from barrierflow.kinematics import PointKinematics
+
+    recipe = load_recipe("maze2d", ["policy.num_steps=16"])
+    assert recipe.safety.pinned == [0, -1]
+    if not pinned:
+        recipe = dataclasses.replace(recipe, safety=dataclasses.replace(recipe.safety, pinned=[]))
+    space = load_planner(MazeSettings().checkpoint).action_space
+    circle = SphereBarrier([4.5, 5.3], 1.0)
+    kin = PointKinematics(2)
+    start, short, goal = (torch.tensor(p, dtype=torch.float64) for p in ([3.2, 2.3], [6.5, 8.0], [7.0, 9.0]))
+    line = start + torch.linspace(0, 1, 383, dtype=torch.float64)[:, None] * (short - start)  # passes the circle
+    plan = torch.cat([line, goal[None]])
+    target = space.from_physical(plan[None]).float()
+
+    def velocity(z, tau, condition):
+        return (target - z) / (1 - tau.view(-1, 1, 1))
+
+    pins = Inpaint([0, 383])
+    callbacks = [pins, *mode_callbacks("cbf_fm", recipe, [circle], kin), pins]
+    sampler = Sampler(velocity, 16, callbacks=callbacks, kinematics=kin, action_space=space, chunk_shape=(384, 2))
+    z0 = torch.randn(1, 384, 2, generator=torch.Generator().manual_seed(0))
+    z, trace = sampler.sample(z0=z0, condition={"pinned": target[:, [0, -1]]})
+    m = plan_metrics(space.to_physical(z.double())[0].numpy(), z[0].double().numpy(), [circle], 0.2, 0.01)
+    assert m["bs"][0] >= 0 and bool(trace.summary["cbf_certified"].all())
+    assert torch.equal(z[:, [0, -1]], target[:, [0, -1]])
+    assert m["trap"] is not pinned

@@ -149,3 +149,47 @@ def test_without_recovery_unsafe_noise_only_approaches_the_safe_set(recovery):
         expected = torch.maximum(euler, (1 - alpha * dtau) * expected)
     torch.testing.assert_close(h_end, expected, rtol=0, atol=1e-6)  # the cuts aim 1e-7·(1 + |target|) above
     assert (h_end[started_unsafe] < 0).all() and (h_end[started_unsafe] > h_tau_s[started_unsafe]).all()
+
+
+@pytest.mark.parametrize("name", sorted(BARRIERS))
+def test_recovering_steps_are_certified_at_every_waypoint(name):
+    """Recomputed from the iterates: a chunk that is or was unsafe (h < 0 at an active step so far,
+    finite-time recovery, not passing through) raises its worst waypoint m = min_i h_i by
+    m(z_{k+1}) ≥ max((1 − αΔτ) m_k, m_k + (0 − m_k)/K_left), so the last step leaves every
+    waypoint ≥ 0; a safe step keeps the soft-min condition on h. cbf_residual reports exactly that
+    deficit. Some recovering steps end with the soft-min below what a soft-min rule (h_k + (0 − h_k)/K_left)
+    asks: the rule is in use. Fails for a rule that accepts on a weaker level (e.g. the mean waypoint),
+    paces the climb from the soft-min (m ≥ h makes its early targets vacuous) or ignores the target."""
+    steps = 10
+    _z, _, trace, zs, alpha = run("discrete", steps, BARRIERS[name])
+    dtau, k_s = 1 / steps, 5
+    soft_only, unsafe_before = 0, torch.zeros(32, dtype=torch.bool)
+    for k in range(k_s, steps):
+        h_k, h_next = chunk_h(zs[k], name), chunk_h(zs[k + 1], name)
+        m_k, m_next = waypoint_h(zs[k], name).amin(1), waypoint_h(zs[k + 1], name).amin(1)
+        passing = trace.steps[k]["cbf_passing"]
+        unsafe_before = unsafe_before | ((h_k < 0) & ~passing)  # once unsafe, a chunk climbs to the end
+        recovering = unsafe_before & ~passing
+        torch.testing.assert_close(trace.steps[k]["cbf_recovering"], recovering)
+        climb = torch.maximum((1 - alpha * dtau) * m_k, m_k - m_k / (steps - k))
+        target = torch.where(recovering, climb, (1 - alpha * dtau) * h_k)
+        level = torch.where(recovering, m_next, h_next)
+        deficit = torch.where(passing, 0.0, torch.relu(target - level))
+        torch.testing.assert_close(trace.steps[k]["cbf_residual"], deficit, rtol=0, atol=1e-9)
+        assert (deficit[recovering] <= 1e-9).all()
+        soft_rule = torch.maximum((1 - alpha * dtau) * h_k, h_k - h_k / (steps - k))
+        soft_only += int((recovering & (h_next < soft_rule - 1e-6)).sum())
+    assert soft_only > 0
+    assert (waypoint_h(zs[-1], name).amin(1) >= 0).all()
+
+
+def test_the_iterates_before_tau_s_are_traced_and_bound_the_decay():
+    """h at every step before τ_s (evaluated in one batch at τ_s) is each iterate's chunk barrier, h_start the
+    noise's, and decay_M = max(0, max_k −(h_k − h_{k−1})/Δτ) over the steps up to τ_s (Theorem 3's M)."""
+    _z, _, trace, zs, _ = run("discrete", 10, BARRIERS["sphere"])
+    k_s, dtau = 5, 0.1
+    hs = torch.stack([chunk_h(z, "sphere") for z in zs[: k_s + 1]])
+    torch.testing.assert_close(trace.stack("h")[:k_s], hs[:k_s], rtol=0, atol=1e-12)
+    torch.testing.assert_close(trace.summary["h_start"], hs[0], rtol=0, atol=1e-12)
+    decay = torch.relu(-(hs[1:] - hs[:-1]) / dtau).amax(0)
+    torch.testing.assert_close(trace.summary["decay_M"], decay, rtol=0, atol=1e-10)

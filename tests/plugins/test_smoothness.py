@@ -55,11 +55,11 @@ def test_brake_returns_the_fastest_certified_slow_down_towards_holding():
     kin = PointKinematics(2)
     sphere = SphereBarrier([1.0, 0.0], 0.5)
     cb = CBFFM(sphere, kin, alpha=5.0, kappa=200.0, tau_s=0.5, condition="discrete")
-    run = _Run(first_active=0, box_steps=None, h_start=torch.zeros(1, dtype=torch.float64))
+    run = _Run(first_active=0, box_steps=None, zero=torch.zeros(1, dtype=torch.float64))
     state = torch.zeros(1, 2, dtype=torch.float64)
     y = torch.stack([torch.linspace(0.1, 1.0, 10), torch.zeros(10)], -1).double()[None]  # ends in the sphere
     target = torch.zeros(1, dtype=torch.float64)
-    braked, h = cb._brake(run, y, cb.chunk_h(y, kin), target, state, kin, grid=8)
+    braked, h = cb._brake(run, y, cb.chunk_h(y, kin), target, state, kin, torch.zeros(1, dtype=torch.bool), grid=8)
     scales = [t / 8 for t in range(8, -1, -1)]
     safe = [t for t in scales if float(cb.chunk_h(t * y, kin)) >= 0]
     torch.testing.assert_close(braked, safe[0] * y)

@@ -1,0 +1,80 @@
+"""Time per plan of the maze recipe's CBF-FM over FM's, the two interleaved plan by plan in one process
+(`barrierflow eval` runs the modes one after another, so its ratio carries the machine's drift).
+
+    python scripts/bench_maze.py --episodes 100 --set policy.num_steps=16 [--json]
+
+Same seeds, planner, inpainting and metrics as ``barrierflow eval recipes/maze2d.yaml``; also reports
+CBF-FM's cuts per plan and its unmet steps (``cbf_unmet_steps``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import torch
+
+
+def main(argv: list[str] | None = None) -> dict:
+    from barrierflow.config import Recipe, from_dict, load_recipe, to_dict
+    from barrierflow.config.base import apply_overrides
+    from barrierflow.config.policy import policy_type
+    from barrierflow.evaluation.maze import MazeSettings, build_barriers, mode_callbacks, plan_metrics
+    from barrierflow.flow import Sampler
+    from barrierflow.flow.inpaint import Inpaint
+    from barrierflow.kinematics import PointKinematics
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--recipe", default="recipes/maze2d.yaml")
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=1000)
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    torch.set_grad_enabled(False)
+    recipe = from_dict(Recipe, apply_overrides(to_dict(load_recipe(args.recipe)), args.overrides))
+    settings = MazeSettings.from_recipe(recipe.eval)
+    policy = policy_type(recipe.policy.type).load(recipe.policy, settings.checkpoint)
+    barriers, kin = build_barriers(recipe), PointKinematics(2)
+    H = policy.chunk_shape[0]
+    samplers = {mode: Sampler(policy, recipe.policy.num_steps, kinematics=kin,
+                              callbacks=[Inpaint([0, H - 1]), *mode_callbacks(mode, recipe, barriers, kin),
+                                         Inpaint([0, H - 1])])
+                for mode in ("none", "cbf_fm")}
+    condition = policy.condition({"start": torch.as_tensor(settings.start)[None],
+                                  "goal": torch.as_tensor(settings.goal)[None]})
+    seconds = {mode: [] for mode in samplers}
+    stats = {"safe": 0, "trap": 0, "cuts": 0.0, "unmet": 0}
+    for trial in range(args.seed, args.seed + args.episodes):
+        for mode, sampler in samplers.items():
+            z0 = torch.randn(1, *policy.chunk_shape, generator=torch.Generator().manual_seed(trial))
+            z0[:, [0, -1]] = condition["pinned"]
+            t0 = time.perf_counter()
+            z, trace = sampler.sample(z0=z0, condition=condition)
+            seconds[mode].append(time.perf_counter() - t0)
+            if mode == "cbf_fm":
+                plan = policy.action_space.to_physical(z.double())[0].numpy()
+                m = plan_metrics(plan, z[0].double().numpy(), barriers, settings.trap_jump, settings.accel_dt)
+                stats["safe"] += min(m["bs"]) >= 0
+                stats["trap"] += m["trap"]
+                stats["cuts"] += float(np.nansum(trace.stack("cbf_cuts").numpy()))
+                stats["unmet"] += int(trace.summary["cbf_unmet_steps"].sum())
+    fm, cbf = (np.array(seconds[mode]) for mode in ("none", "cbf_fm"))
+    out = {"episodes": args.episodes, "steps": recipe.policy.num_steps, "fm_ms": 1e3 * fm.mean(),
+           "cbf_fm_ms": 1e3 * cbf.mean(), "ratio": cbf.mean() / fm.mean(), "ratio_median": float(np.median(cbf / fm)),
+           "safe_trials": stats["safe"], "trap_trials": stats["trap"], "cuts_per_plan": stats["cuts"] / args.episodes,
+           "unmet_steps": stats["unmet"]}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"FM {out['fm_ms']:.1f} ms, CBF-FM {out['cbf_fm_ms']:.1f} ms per plan: {out['ratio']:.3f}× "
+              f"(median of per-plan ratios {out['ratio_median']:.3f}); CBF-FM safe {stats['safe']}/{args.episodes}, "
+              f"trapped {stats['trap']}, {out['cuts_per_plan']:.1f} cuts per plan, {stats['unmet']} unmet steps")
+    return out
+
+
+if __name__ == "__main__":
+    main()
