@@ -89,6 +89,31 @@ def test_every_mode_end_to_end_through_the_cli(tiny_run, capsys):
     assert [t["seed"] for t in none] == [1000]
 
 
+def _cbf_fm_plan(recipe, plan: torch.Tensor):
+    """The recipe's CBF-FM (16 steps) on a flow concentrated on ``plan`` (384, 2) past the circle at
+    (4.5, 5.3), r = 1, start and goal inpainted: the plan, its metrics and the sampler's trace."""
+    from barrierflow.evaluation.maze import mode_callbacks
+    from barrierflow.flow import Sampler
+    from barrierflow.flow.inpaint import Inpaint
+    from barrierflow.kinematics import PointKinematics
+
+    space = load_planner(MazeSettings().checkpoint).action_space
+    circle = SphereBarrier([4.5, 5.3], 1.0)
+    kin = PointKinematics(2)
+    target = space.from_physical(plan[None]).float()
+
+    def velocity(z, tau, condition):
+        return (target - z) / (1 - tau.view(-1, 1, 1))
+
+    pins = Inpaint([0, 383])
+    callbacks = [pins, *mode_callbacks("cbf_fm", recipe, [circle], kin), pins]
+    sampler = Sampler(velocity, 16, callbacks=callbacks, kinematics=kin, action_space=space, chunk_shape=(384, 2))
+    z0 = torch.randn(1, 384, 2, generator=torch.Generator().manual_seed(0))
+    z, trace = sampler.sample(z0=z0, condition={"pinned": target[:, [0, -1]]})
+    m = plan_metrics(space.to_physical(z.double())[0].numpy(), z[0].double().numpy(), [circle], 0.2, 0.01)
+    return z, target, m, trace
+
+
 @pytest.mark.parametrize("smoothing", [False, True])
 def test_recipe_cbf_fm_detours_a_plan_through_the_circle_instead_of_tearing_it(smoothing):
     """A flow towards a straight plan through the circle (0.09 off its centre), pinned at both ends.
@@ -99,31 +124,13 @@ def test_recipe_cbf_fm_detours_a_plan_through_the_circle_instead_of_tearing_it(s
     """
     import dataclasses
 
-    from barrierflow.evaluation.maze import mode_callbacks
-    from barrierflow.flow import Sampler
-    from barrierflow.flow.inpaint import Inpaint
-    from barrierflow.kinematics import PointKinematics
-
     recipe = load_recipe("maze2d", ["policy.num_steps=16"])
     assert recipe.safety.terms, "the maze recipe's CBF-FM smooths the chunk"
     if not smoothing:
         recipe = dataclasses.replace(recipe, safety=dataclasses.replace(recipe.safety, terms=[]))
-    space = load_planner(MazeSettings().checkpoint).action_space
-    circle = SphereBarrier([4.5, 5.3], 1.0)
-    kin = PointKinematics(2)
     ends = torch.tensor([[3.4, 2.3], [5.4, 8.3]], dtype=torch.float64)  # crosses 0.09 from the centre
     line = ends[0] + torch.linspace(0, 1, 384, dtype=torch.float64)[:, None] * (ends[1] - ends[0])
-    target = space.from_physical(line[None]).float()
-
-    def velocity(z, tau, condition):
-        return (target - z) / (1 - tau.view(-1, 1, 1))
-
-    pins = Inpaint([0, 383])
-    callbacks = [pins, *mode_callbacks("cbf_fm", recipe, [circle], kin), pins]
-    sampler = Sampler(velocity, 16, callbacks=callbacks, kinematics=kin, action_space=space, chunk_shape=(384, 2))
-    z0 = torch.randn(1, 384, 2, generator=torch.Generator().manual_seed(0))
-    z, _ = sampler.sample(z0=z0, condition={"pinned": target[:, [0, -1]]})
-    m = plan_metrics(space.to_physical(z.double())[0].numpy(), z[0].double().numpy(), [circle], 0.2, 0.01)
+    _, _, m, _ = _cbf_fm_plan(recipe, line)
     assert m["bs"][0] >= 0
     assert m["trap"] is not smoothing
 
@@ -137,32 +144,13 @@ def test_recipe_cbf_fm_holds_the_inpainted_goal_in_its_qp(pinned):
     inpainting then moves back, and the jump stays. The pinned ends are exact either way."""
     import dataclasses
 
-    from barrierflow.evaluation.maze import mode_callbacks
-    from barrierflow.flow import Sampler
-    from barrierflow.flow.inpaint import Inpaint
-    from barrierflow.kinematics import PointKinematics
-
     recipe = load_recipe("maze2d", ["policy.num_steps=16"])
     assert recipe.safety.pinned == [0, -1]
     if not pinned:
         recipe = dataclasses.replace(recipe, safety=dataclasses.replace(recipe.safety, pinned=[]))
-    space = load_planner(MazeSettings().checkpoint).action_space
-    circle = SphereBarrier([4.5, 5.3], 1.0)
-    kin = PointKinematics(2)
     start, short, goal = (torch.tensor(p, dtype=torch.float64) for p in ([3.2, 2.3], [6.5, 8.0], [7.0, 9.0]))
     line = start + torch.linspace(0, 1, 383, dtype=torch.float64)[:, None] * (short - start)  # passes the circle
-    plan = torch.cat([line, goal[None]])
-    target = space.from_physical(plan[None]).float()
-
-    def velocity(z, tau, condition):
-        return (target - z) / (1 - tau.view(-1, 1, 1))
-
-    pins = Inpaint([0, 383])
-    callbacks = [pins, *mode_callbacks("cbf_fm", recipe, [circle], kin), pins]
-    sampler = Sampler(velocity, 16, callbacks=callbacks, kinematics=kin, action_space=space, chunk_shape=(384, 2))
-    z0 = torch.randn(1, 384, 2, generator=torch.Generator().manual_seed(0))
-    z, trace = sampler.sample(z0=z0, condition={"pinned": target[:, [0, -1]]})
-    m = plan_metrics(space.to_physical(z.double())[0].numpy(), z[0].double().numpy(), [circle], 0.2, 0.01)
+    z, target, m, trace = _cbf_fm_plan(recipe, torch.cat([line, goal[None]]))
     assert m["bs"][0] >= 0 and bool(trace.summary["cbf_certified"].all())
     assert torch.equal(z[:, [0, -1]], target[:, [0, -1]])
     assert m["trap"] is not pinned
