@@ -2,8 +2,9 @@
 
 Numeric columns (state, actions, indices: a few dozen bytes a frame) are read once with
 pyarrow; images stay in the parquet files and are decoded per item from the row group that
-holds them. The compressed bytes of recently used row groups are kept in an LRU cache
-bounded by ``cache_mb`` (per DataLoader worker). Items are what ``LeRobotDataset[i]``
+holds them, every camera of a row group in one read (a miss reads the whole row group: the
+read, not the decoding, dominates a miss). The encoded images of recently used row groups are
+kept in an LRU cache bounded by ``cache_mb`` (per DataLoader worker). Items are what ``LeRobotDataset[i]``
 returns (delta-indexed features clamped to the episode, ``<key>_is_pad``, the task string),
 images as float CHW in [0, 1].
 """
@@ -61,7 +62,7 @@ class StreamedDataset(torch.utils.data.Dataset):
             for e in np.unique(self.columns["episode_index"])
         }
         self._tasks = {int(i): name for name, i in zip(meta.tasks.index, meta.tasks["task_index"], strict=True)}
-        self._cache: OrderedDict[tuple[int, int, str], list[bytes]] = OrderedDict()
+        self._cache: OrderedDict[tuple[int, int], dict[str, Any]] = OrderedDict()
         self._cached = 0
         self._files: dict[int, Any] = {}
 
@@ -79,37 +80,33 @@ class StreamedDataset(torch.utils.data.Dataset):
             rows = [self._row_of[int(a)] for a in np.clip(want, start, end - 1)]
             item[key] = torch.as_tensor(np.stack([c[key][i] for i in rows]))
             item[f"{key}_is_pad"] = torch.as_tensor((want < start) | (want >= end))
-        for key in self.image_keys:
-            item[key] = self._image(r, key)
+        if self.image_keys:
+            fi, rg, offset = self._where[r]
+            for key, encoded in self._row_group_images(fi, rg).items():
+                item[key] = _decode(encoded[offset].as_py())
         item["task"] = self._tasks[int(c["task_index"][r])]
         return item
 
-    def _image(self, r: int, key: str) -> torch.Tensor:
-        from torchvision.io import ImageReadMode, decode_image
-
-        fi, rg, offset = self._where[r]
-        encoded = torch.frombuffer(bytearray(self._row_group_images(fi, rg, key)[offset]), dtype=torch.uint8)
-        return decode_image(encoded, mode=ImageReadMode.RGB).float().div_(255)  # lossless: PIL's pixels
-
-    def _row_group_images(self, fi: int, rg: int, key: str) -> list[bytes]:
-        """The encoded images of ``key`` in row group ``rg`` of file ``fi`` (LRU-cached)."""
+    def _row_group_images(self, fi: int, rg: int) -> dict[str, Any]:
+        """``{camera: pyarrow binary array}`` of the encoded images in row group ``rg`` of file
+        ``fi``, every camera in one read (an item needs them all), LRU-cached."""
         import pyarrow.parquet as pq
 
-        slot = (fi, rg, key)
+        slot = (fi, rg)
         if slot in self._cache:
             self._cache.move_to_end(slot)
             return self._cache[slot]
         if fi not in self._files:
             self._files[fi] = pq.ParquetFile(self.files[fi])
-        column = self._files[fi].read_row_group(rg, columns=[key]).column(key)
-        images = [v["bytes"] for v in column.to_pylist()]
-        size = sum(len(b) for b in images)
+        table = self._files[fi].read_row_group(rg, columns=self.image_keys)
+        images = {k: table.column(k).combine_chunks().field("bytes") for k in self.image_keys}
+        size = _nbytes(images)
         if size <= self.cache_bytes:
             self._cache[slot] = images
             self._cached += size
             while self._cached > self.cache_bytes:
                 _, old = self._cache.popitem(last=False)
-                self._cached -= sum(len(b) for b in old)
+                self._cached -= _nbytes(old)
         return images
 
     def __getstate__(self) -> dict[str, Any]:
@@ -117,6 +114,19 @@ class StreamedDataset(torch.utils.data.Dataset):
         state = dict(self.__dict__)
         state["_cache"], state["_cached"], state["_files"] = OrderedDict(), 0, {}
         return state
+
+
+def _nbytes(images: dict[str, Any]) -> int:
+    """Bytes held by one cache slot (the arrays' buffers: encoded images and their offsets)."""
+    return sum(a.nbytes for a in images.values())
+
+
+def _decode(encoded: bytes) -> torch.Tensor:
+    """An encoded (PNG) image as float CHW RGB in [0, 1]; lossless, so PIL's pixels."""
+    from torchvision.io import ImageReadMode, decode_image
+
+    data = torch.frombuffer(bytearray(encoded), dtype=torch.uint8)
+    return decode_image(data, mode=ImageReadMode.RGB).float().div_(255)
 
 
 def _column_array(column: Any) -> np.ndarray:

@@ -74,3 +74,17 @@ def test_demo_writes_plot(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
     left, right = rgb[:, : rgb.shape[1] // 2], rgb[:, rgb.shape[1] // 2 :]
     assert ink(right, "blue") > 5e-3 and ink(left, "blue") < 1e-4  # safe CBF-FM chunks right only
     assert ink(left, "red") > 1.3 * ink(right, "red")  # unsafe chunks over the (shared) red obstacles, left
+
+
+def test_bench_train_frames_fits_the_recipe_on_camera_data(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`bench train --frames` writes the camera dataset once, fits the SO-101 recipe's image
+    policy on it in a child process and reports memory, time to the first step and samples/s."""
+    argv = ["bench", "train", "--json", "--frames", "60", "--fit-steps", "3", "--batch-size", "4",
+            "--data", str(tmp_path)]
+    out = _json(capsys, argv)
+    (row,) = out["fit"]
+    assert row["frames"] == 60 and row["data"] == "stream" and out["steps"] == 3
+    assert 0 < row["peak_pss_mib"] <= row["peak_rss_mib"] and row["first_step_s"] > 0 and row["samples_per_s"] > 0
+    assert (tmp_path / "so101_cameras_60" / "meta" / "info.json").is_file()
+    assert main(["bench", "train", "--frames", "0"]) != 0
+    assert "--frames=[0]: must be >= 1" in capsys.readouterr().err

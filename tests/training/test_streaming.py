@@ -63,3 +63,36 @@ def test_fit_streamed_trains_like_cached(reach_root, tmp_path):
         assert main(["fit", str(recipe), "--out", str(out), "--set", f"train.cache={str(cache).lower()}"]) == 0
         losses[cache] = json.loads((out / "summary.json").read_text())["final_loss"]
     assert losses[True] == losses[False]
+
+
+def test_cache_stays_within_its_bound(camera_root):
+    """Bug caught: a cache that grows past ``cache_mb`` (memory growing with the frames read),
+    miscounts what it holds, or a dataset object that carries the images to every worker."""
+    import pickle
+
+    import pyarrow.parquet as pq
+
+    meta = open_metadata(camera_root)
+    files = sorted(camera_root.glob("data/*/*.parquet"))
+    slots = [  # the encoded images of both cameras in one row group (one episode here)
+        pq.ParquetFile(f).read_row_group(g, columns=meta.image_keys).nbytes
+        for f in files
+        for g in range(pq.ParquetFile(f).num_row_groups)
+    ]
+    assert len(slots) == 5
+    ds = StreamedDataset(meta, list(range(meta.total_episodes)), {"action": [0, 1]}, cache_mb=2.5 * max(slots) / 2**20)
+    assert not ds._cache and all(k not in ds.columns for k in meta.image_keys)
+    assert len(pickle.dumps(ds)) < sum(slots) / 4
+    g = torch.Generator().manual_seed(0)
+    for i in torch.randperm(len(ds), generator=g).tolist():
+        ds[i]
+        assert ds._cached <= ds.cache_bytes
+        assert ds._cached == sum(_held(v) for v in ds._cache.values())
+    assert 2 <= len(ds._cache) < len(slots)  # in use, and evicting
+    uncached = StreamedDataset(meta, [0], {}, cache_mb=0)
+    uncached[0]
+    assert not uncached._cache and uncached._cached == 0
+
+
+def _held(images: dict) -> int:
+    return sum(a.nbytes for a in images.values())
