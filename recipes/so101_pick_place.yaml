@@ -54,7 +54,7 @@ policy:
   chunk_size: 10
   n_action_steps: 5     # receding horizon: execute half the chunk, then re-plan from the new observation
   num_steps: 5          # Euler steps per chunk (halves eval cost; BC chunks are near-deterministic)
-  d_model: 64
+  d_model: 128
   n_layers: 3
   max_tokens: 8         # instruction tokens kept: enough to tell the scenarios apart
   image_size: 48        # cameras are resized for the CNN encoder
@@ -62,7 +62,7 @@ policy:
   ema_decay: 0.995      # sample with an exponential moving average of the weights
 train:
   dataset: data/so101_pick_place  # barrierflow collect so101_pick_place --out data/so101_pick_place
-  steps: 36000         # 9–11 min at 55–65 steps/s (OMP_NUM_THREADS=1, quiet CPU); success by data and steps:
+  steps: 36000         # d_model 128: ≈ 41 min at 14.7 steps/s (OMP_NUM_THREADS=1; d_model 64: 9–11 min, 39/50); success by data and steps:
                        # checkpoints/<name>/README.md
   batch_size: 32
   lr: 1.0e-3
