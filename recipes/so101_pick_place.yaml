@@ -62,7 +62,7 @@ policy:
   ema_decay: 0.995      # sample with an exponential moving average of the weights
 train:
   dataset: data/so101_pick_place  # barrierflow collect so101_pick_place --out data/so101_pick_place
-  steps: 36000         # d_model 128: ≈ 41 min at 14.7 steps/s (OMP_NUM_THREADS=1; d_model 64: 9–11 min, 39/50); success by data and steps:
+  steps: 36000         # d_model 128: 28.5 min at 21 steps/s with OMP_NUM_THREADS=2, 41 min with 1 (d_model 64: 9–11 min, 39/50); by data and steps:
                        # checkpoints/<name>/README.md
   batch_size: 32
   lr: 1.0e-3
