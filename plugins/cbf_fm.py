@@ -182,6 +182,11 @@ class CBFFM(SamplerCallback):
         run.kin_s += time.perf_counter() - t0
         return out
 
+    def _certified_level(self, run: _Run, q: torch.Tensor, kin: Kinematics, recovering: torch.Tensor) -> torch.Tensor:
+        """What a discrete step certifies (B,): the exact minimum m for ``recovering`` chunks, else h."""
+        soft, exact = self._timed_levels(run, q, kin)
+        return torch.where(recovering, exact, soft)
+
     # -- hooks --------------------------------------------------------------------------
     def on_sample_start(self, ctx: StepContext) -> None:
         if self.condition == "discrete" and self.alpha * ctx.dtau >= 1.0:
@@ -359,10 +364,6 @@ class CBFFM(SamplerCallback):
         # Cuts aim a hair above the target: for a concave h the linearisation over-estimates
         # h, and the small lift absorbs that once the iterates are close.
         lifted = target + 1e-7 * (1 + torch.where(passing, 0.0, target).abs())
-        def level(y_: torch.Tensor) -> torch.Tensor:  # what the step certifies: m for recovering chunks, else h
-            soft, exact = self._timed_levels(run, y_, kin)
-            return torch.where(recovering, exact, soft)
-
         y, soft_y, exact_y = base_levels
         level_y, result = torch.where(recovering, exact_y, soft_y), None
         for _ in range(self.sqp_iters):
@@ -388,7 +389,7 @@ class CBFFM(SamplerCallback):
             solve_s += time.perf_counter() - t0
             run.cuts += 1
             y = result.y
-            level_y = level(y)
+            level_y = self._certified_level(run, y, kin, recovering)
         if result is None:  # no cut was needed
             result = free if free is not None else project_halfspace(y0, torch.zeros_like(y0), torch.full_like(h, -1.0))
         if ctx.robot_state is not None and bool((level_y < target).any()):
@@ -452,11 +453,7 @@ class CBFFM(SamplerCallback):
         every box that contains 0 and is safe whenever the state is, so a chunk from a safe state
         always ends certified (counted as ``cbf_braked``)."""
         per_candidate = recovering.repeat_interleave(grid + 1)
-
-        def level(c: torch.Tensor) -> torch.Tensor:
-            soft, exact = self._timed_levels(run, c, kin)
-            return torch.where(per_candidate, exact, soft)
-
+        level = lambda c: self._certified_level(run, c, kin, per_candidate)  # noqa: E731
         cand, h_cand, pick = self._slow_down(y, state, level, lambda h_t: torch.minimum(target, h_t[:, -1]), grid)
         unmet = level_y < target
         pick = torch.where(unmet, pick, torch.zeros_like(pick))
