@@ -159,7 +159,7 @@ class ChunkQP:
         # Rows in unit-norm form: feasible set and optimum are unchanged, and the slack weight ρ
         # and the stiffness test below no longer depend on the barrier's units (m² per degree…).
         row_norm = np.sqrt((a4 * a4).sum((2, 3)))  # (B, m)
-        row_scale = np.where(row_norm > 0, 1.0 / np.where(row_norm > 0, row_norm, 1.0), 1.0)
+        row_scale = 1.0 / np.where(row_norm > 0, row_norm, 1.0)
         a4, bb = a4 * row_scale[..., None, None], bb * row_scale
         anchored = start is not None and self.vmin is not None
         T, P, P_inv = _structure(H, self.dt, float(dtau), self.smoothing, anchored, self.smooth_first)
@@ -169,7 +169,7 @@ class ChunkQP:
         c = (y0j - offset) @ T / dtau**2
         if self.smooth_correction and self.smoothing > 0:
             # λ‖D(y − y0)‖² = λ‖S(w − w0)‖² + const: only the linear term changes (w0: y0's velocities).
-            c[..., 1:] += 2.0 * self.smoothing * np.diff(y0j, axis=-1) / self.dt
+            c[..., 1:] += (2.0 * self.smoothing / self.dt) * (y0j[..., 1:] - y0j[..., :-1])
             if self.smooth_first:  # and the first velocity from the robot state, or the first waypoint
                 first = (y0j[..., 0] - offset[..., 0]) / self.dt if anchored else y0j[..., 0] / self.dt**2
                 c[..., 0] += 2.0 * self.smoothing * first
@@ -181,34 +181,44 @@ class ChunkQP:
         relaxed = self._infeasible(e, lo, hi, b_w) & ~singular
         soft_weight = 1.0 / self.relax_weight
 
-        up, down, bar = _initial_active(warm_start, B, n, H, m)
         tol = self.tol * (1.0 + float(np.abs(c).max()))
         bar_tol = tol * (1 + np.abs(b_w))
         eye_m = np.eye(m)
         rhs_free = np.concatenate([c[..., None], e.transpose(0, 2, 3, 1)], axis=-1)  # (B, n, H, 1+m)
+        rhs_rows = rhs_free.reshape(B, n * H, m + 1)
+        e_rows = e.reshape(B, m, n * H)
+        coef = np.ones((B, m + 1, 1))  # [1, μ]: w = sol·coef, the rows' values and r likewise
         sol_free = None  # the solve of every joint without active bounds, when first needed
         nonsingular = ~singular
         hi_tol, lo_tol = hi + tol, lo - tol
+        first = 1
+        if warm_start is not None and warm_start[0].shape == (B, n, H):
+            up, down, bar = _initial_active(warm_start, m)
+        else:  # cold: the first iteration's update from no active bound or row (w = P⁻¹c), without its pass
+            sol_free = (P_inv @ rhs_free).reshape(B, n * H, m + 1)
+            w_free = sol_free[:, :, 0].reshape(B, n, H)
+            up, down = w_free > hi_tol, w_free < lo_tol
+            bar = ((e_rows @ sol_free[:, :, :1])[:, :, 0] < b_w - bar_tol) & nonsingular
+            first = 2
         moving = np.ones(B, dtype=bool)
         handoff = None
-        for iteration in range(1, self.max_iter + 1):
+        for iteration in range(first, self.max_iter + 1):
             act = up | down
             if act.any():  # the joints' solves with their active bounds held, all joints in one chain
                 sol = _held_bounds(act.reshape(-1, H), np.where(up, hi, lo).reshape(-1, H),
                                    rhs_free.reshape(-1, H, m + 1), self.dt, float(dtau), self.smoothing, anchored,
-                                   self.smooth_first).reshape(B, n, H, m + 1)
+                                   self.smooth_first).reshape(B, n * H, m + 1)
             else:
                 if sol_free is None:
-                    sol_free = P_inv @ rhs_free
+                    sol_free = (P_inv @ rhs_free).reshape(B, n * H, m + 1)
                 sol = sol_free
-            w1, w2 = sol[..., 0], sol[..., 1:].transpose(0, 3, 1, 2)
-            s1 = (e * w1[:, None]).sum((2, 3))  # (B, m)
-            S = np.einsum("brnh,bqnh->brq", e, w2)  # Schur complement of the rows
+            rows_at = e_rows @ sol  # (B, m, 1 + m): the rows at w1 (the first column), their Schur complement S
+            s1, S = rows_at[:, :, 0], rows_at[:, :, 1:]
             stiff = np.diagonal(S, axis1=1, axis2=2)
             # A row stiffer than its slack (S_rr < 1/ρ) can only be met by moving far along
             # directions it barely sees: treat it as incompatible with the box.
-            relaxed |= bar & (stiff < soft_weight) & nonsingular
             use = bar & nonsingular
+            relaxed |= use & (stiff < soft_weight)
             reg = np.where(relaxed, soft_weight, 1e-13 * stiff)
             rows_exact = m > 1 and (iteration > self.pdas_iters or primal)
             if m == 1:
@@ -221,17 +231,18 @@ class ChunkQP:
                 M = np.where(use[:, :, None] & use[:, None, :], S, 0.0) + eye_m * np.where(use, reg, 1.0)[:, None, :]
                 mu = np.linalg.solve(M, np.where(use, b_w - s1, 0.0)[..., None])[..., 0]
                 mu = np.where(use, mu, 0.0)
-            w = w1 + np.einsum("bq,bqnh->bnh", mu, w2)
-            s_rows = s1 + np.einsum("brq,bq->br", S, mu)
+            coef[:, 1:, 0] = mu
+            w = (sol @ coef).reshape(B, n, H)
+            s_rows = (rows_at @ coef)[:, :, 0]
             new_bar = (mu > 0) if rows_exact else np.where(bar, mu > 0, s_rows < b_w - bar_tol)
             new_bar &= nonsingular
             moving = (new_bar != bar).any(1)
-            r = c + np.einsum("bq,bqnh->bnh", mu, e) - w @ P  # P is symmetric
+            r = (rhs_rows @ coef).reshape(B, n, H) - w @ P  # c + Σ μ_r e_r − Pw (P is symmetric)
             new_up = np.where(up, r > -tol, w > hi_tol)
             new_down = np.where(down, r < tol, w < lo_tol)
             if iteration > self.pdas_iters or primal:
                 new_up, new_down = _primal_rule(up, down, new_up, new_down, r, tol)
-            moving |= (new_up != up).any((1, 2)) | (new_down != down).any((1, 2))
+            moving |= ((new_up != up) | (new_down != down)).reshape(B, -1).any(1)
             up, down = new_up, new_down
             bar = new_bar
             if not moving.any():
@@ -242,18 +253,19 @@ class ChunkQP:
         y = (w @ T.T + offset).transpose(0, 2, 1)
         status = np.full(B, OPTIMAL, dtype=np.int64)
         status[relaxed.any(1)] = RELAXED
-        violated = (a4 * y[:, None]).sum((2, 3)) < bb - tol * (1 + np.abs(bb))
-        status[(singular & violated).any(1)] = SINGULAR
+        if singular.any():
+            violated = (a4 * y[:, None]).sum((2, 3)) < bb - tol * (1 + np.abs(bb))
+            status[(singular & violated).any(1)] = SINGULAR
         slack = np.where(relaxed, np.maximum(b_w - s_rows, 0.0) * row_norm, 0.0).max(1)
         if handoff is None and moving.any():  # the active-set iteration cycled on these samples
             rows = moving & (status == OPTIMAL)
             status[rows] = MAX_ITER
             y, mu = self._fallback(y, mu, rows, P, T, c, e, b_w, lo, hi, offset)
         mu = mu * row_scale  # multipliers of the rows as given
-        to = lambda x: torch.from_numpy(np.ascontiguousarray(x)).to(y0)  # noqa: E731
-        result = QPResult(to(y), to(mu), torch.from_numpy(status), to(slack), iteration, (up, down, bar))
-        if handoff is not None:
-            self._finish_subset(result, handoff, y0, a, b, dtau, start)
+        if handoff is None:
+            return _result(y0, y, mu[:, 0] if single else mu, status, slack, iteration, (up, down, bar))
+        result = _result(y0, y, mu, status, slack, iteration, (up, down, bar))
+        self._finish_subset(result, handoff, y0, a, b, dtau, start)
         if single:
             result.mu = result.mu[:, 0]
         return result
@@ -594,17 +606,14 @@ def _box_bounds(vmin: bytes, n_lo: int, vmax: bytes, n_hi: int, n: int, H: int, 
     return lo, hi
 
 
-def _initial_active(warm_start, B: int, n: int, H: int, m: int):
+def _initial_active(warm_start: tuple[np.ndarray, np.ndarray, np.ndarray], m: int):
     """The active set (upper, lower bounds (B, n, H), barrier rows (B, m)) to start from: a previous
     solve's (``warm_start``); rows beyond the previous solve's inactive."""
-    up = np.zeros((B, n, H), dtype=bool)
-    down = np.zeros_like(up)
-    bar = np.zeros((B, m), dtype=bool)
-    if warm_start is not None and warm_start[0].shape == (B, n, H):
-        up, down = warm_start[0].copy(), warm_start[1].copy()
-        k = min(m, warm_start[2].shape[1])
-        bar[:, :k] = warm_start[2][:, :k]
-    return up, down, bar
+    up, down, last = warm_start
+    bar = np.zeros((up.shape[0], m), dtype=bool)
+    k = min(m, last.shape[1])
+    bar[:, :k] = last[:, :k]
+    return up.copy(), down.copy(), bar
 
 
 def _held_bounds(active: np.ndarray, bound: np.ndarray, rhs: np.ndarray, dt: float, dtau: float, weight: float,
@@ -618,7 +627,7 @@ def _held_bounds(active: np.ndarray, bound: np.ndarray, rhs: np.ndarray, dt: flo
     velocities, z_j = Σ_{l ≤ j} s_l w_l the blocks' levels. In z the problem is tridiagonal again —
     diagonal nⱼ/Δτ² + q_j + q_{j+1}, off-diagonal −q_{j+1} (n_j waypoints in block j,
     q_j = 2λS_j/s_j² its velocity's smoothing, s_j its column of T), diagonally dominant — so every
-    joint, chained into one system, is a single O(H) banded solve (LAPACK ``pttrf``/``pttrs``) in
+    joint, chained into one system, is a single O(H) banded solve (LAPACK ``ptsv``) in
     place of dense solves as large as the active sets.
     """
     J, H, C = rhs.shape
@@ -644,11 +653,7 @@ def _held_bounds(active: np.ndarray, bound: np.ndarray, rhs: np.ndarray, dt: flo
     b[:, 0] -= t_sum / dtau**2
     diag = size / dtau**2 + q
     diag[:-1] += q_next
-    if flat.size == 1:
-        z = b / diag[:, None]
-    else:
-        d, e, _ = lapack.dpttrf(diag, -q_next)
-        z, _ = lapack.dpttrs(d, e, b)
+    z = b / diag[:, None] if flat.size == 1 else lapack.dptsv(diag, -q_next, b, overwrite_d=1, overwrite_b=1)[2]
     z[1:] -= np.where(same[:, None], z[:-1], 0.0)  # the free velocities from the blocks' levels
     out.reshape(J * H, C)[flat] = z / s_k[:, None]
     return out
