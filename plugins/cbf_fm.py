@@ -125,6 +125,9 @@ class CBFFM(SamplerCallback):
         if self.pinned and (condition != "discrete" or self.box is not None):
             raise ValueError(f"CBFFM(pinned={list(self.pinned)}): pinned waypoints need condition='discrete' and "
                              "no VelocityBox")
+        self._of_prediction = self.smoothing is not None and self.smoothing.of == "prediction"
+        if self._of_prediction and self.box is not None:
+            raise ValueError("CBFFM(terms=...): Smoothing(of='prediction') needs no VelocityBox")
         # Shared by every run of this instance and never changed after this: per-run state lives in
         # ``ctx.scratch`` (:class:`_Run`), so one instance may serve interleaved samplers.
         self.qp = None
@@ -138,6 +141,7 @@ class CBFFM(SamplerCallback):
                 relax_weight=relax_weight,
                 smooth_correction=self.smoothing is not None and self.smoothing.of == "correction",
                 anchor_correction=self.smoothing is not None and self.smoothing.anchor,
+                smooth_prediction=self._of_prediction,
             )
         self._scratch_key = f"CBFFM@{id(self):x}"
 
@@ -158,8 +162,12 @@ class CBFFM(SamplerCallback):
 
     def chunk_h_and_grad(self, q: torch.Tensor, kin: Kinematics) -> tuple[torch.Tensor, torch.Tensor]:
         """Chunk barrier (B,) and ∂h/∂z (B, H, n) (``eq_log_exp``, ``eq_log_exp_deriv``)."""
+        return chunk_barrier(*self.waypoint_h_and_grad(q, kin), self.kappa)
+
+    def waypoint_h_and_grad(self, q: torch.Tensor, kin: Kinematics) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-waypoint values (B, H, m) and gradients ∇_q h (B, H, m, n) of every barrier."""
         hs, gs = zip(*(bar.evaluate(q, kin) for bar in self.barriers), strict=True)
-        return chunk_barrier(torch.stack(hs, -1), torch.stack(gs, -2), self.kappa)
+        return torch.stack(hs, -1), torch.stack(gs, -2)
 
     def _timed_h(self, run: _Run, q: torch.Tensor, kin: Kinematics) -> torch.Tensor:
         t0 = time.perf_counter()
@@ -170,6 +178,12 @@ class CBFFM(SamplerCallback):
     def _timed_h_and_grad(self, run: _Run, q: torch.Tensor, kin: Kinematics) -> tuple[torch.Tensor, torch.Tensor]:
         t0 = time.perf_counter()
         out = self.chunk_h_and_grad(q, kin)
+        run.kin_s += time.perf_counter() - t0
+        return out
+
+    def _timed_waypoints(self, run: _Run, q: torch.Tensor, kin: Kinematics) -> tuple[torch.Tensor, torch.Tensor]:
+        t0 = time.perf_counter()
+        out = self.waypoint_h_and_grad(q, kin)
         run.kin_s += time.perf_counter() - t0
         return out
 
@@ -186,6 +200,13 @@ class CBFFM(SamplerCallback):
         """What a discrete step certifies (B,): the exact minimum m for ``recovering`` chunks, else h."""
         soft, exact = self._timed_levels(run, q, kin)
         return torch.where(recovering, exact, soft)
+
+    def _level(self, per_waypoint: torch.Tensor, recovering: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`_certified_level` (B,) and the exact minimum (B,) from per-waypoint values (B, H, m)."""
+        exact = per_waypoint.flatten(1).amin(1)
+        if bool(recovering.all()):
+            return exact, exact
+        return torch.where(recovering, exact, chunk_barrier_value(per_waypoint, self.kappa)), exact
 
     # -- hooks --------------------------------------------------------------------------
     def on_sample_start(self, ctx: StepContext) -> None:
@@ -213,17 +234,19 @@ class CBFFM(SamplerCallback):
     def on_velocity(self, ctx: StepContext) -> torch.Tensor | None:
         run = self._run(ctx)
         kin = self._kin(ctx)
-        space = ctx.action_space
-        q = space.to_physical(ctx.z).to(torch.float64)
         if ctx.step < run.first_active:
             run.pending.append(ctx.z)  # h of the iterates before τ_s: evaluated in one batch at τ_s
-            ctx.trace.log("active", run.zero > 0)
+            ctx.trace.log("active", run.inactive)
             return None
+        space = ctx.action_space
+        q = space.to_physical(ctx.z).to(torch.float64)
         t0 = time.perf_counter()
         run.kin_s, run.cuts = 0.0, 0
         dq = space.velocity_to_physical(ctx.v).to(torch.float64)
         y0 = q + dq * ctx.dtau
         start = ctx.robot_state.to(torch.float64) if self.box is not None and self.box.from_state else None
+        # Smoothing(of="prediction"): y is smoothed about (1 − Δτ/(1 − τ)) z (ChunkQP.rows)
+        centre = q * (1.0 - ctx.dtau / (1.0 - ctx.tau)) if self._of_prediction else None
         if self.condition == "continuous":
             h, grad = self._timed_h_and_grad(run, q, kin)
             self._settle(run, ctx, kin, h)
@@ -232,7 +255,7 @@ class CBFFM(SamplerCallback):
             # The discrete condition needs no Jacobian here: h of the chunk, of the flow's prediction
             # (pass-through) and of the terms-only iterate (first cut), with the iterates before τ_s
             # at the first active step, in one batched evaluation.
-            cuts, free, base, solve_s = self._terms_only(run, y0, ctx.dtau, start)
+            cuts, free, base, solve_s = self._terms_only(run, y0, ctx.dtau, start, centre)
             x1 = q + (1.0 - ctx.tau) * dq
             chunks = [q, x1, base]
             if run.pending:
@@ -247,7 +270,8 @@ class CBFFM(SamplerCallback):
             run.recovering = run.recovering | recovering
             recovering = run.recovering & ~passing
         if self.condition == "continuous":
-            result, y, residual, solve_s = self._continuous_step(run, ctx, q, h, grad, y0, recovering, passing, start)
+            result, y, residual, solve_s = self._continuous_step(run, ctx, q, h, grad, y0, recovering, passing, start,
+                                                                 centre)
         else:
             result, y, residual, solve_s = self._discrete_step(
                 run, ctx, kin, h, exact[-3], y0, recovering, passing, start, cuts, free, (base, soft[-1], exact[-1]),
@@ -305,7 +329,7 @@ class CBFFM(SamplerCallback):
                 x1, h_x1 = torch.where(outside_box[:, None, None], boxed, x1), None
         return inside & ((self._timed_h(run, x1, kin) if h_x1 is None else h_x1) >= self.margin)
 
-    def _continuous_step(self, run, ctx, q, h, grad, y0, recovering, passing, start):
+    def _continuous_step(self, run, ctx, q, h, grad, y0, recovering, passing, start, centre):
         """``eq_fm_cbf``: ∂h/∂z·(v + δ) ≥ −α h, one row at the current chunk (none when passing through)."""
         rate = -self.alpha * h
         if self.recovery == "finite_time":
@@ -313,15 +337,16 @@ class CBFFM(SamplerCallback):
         b = (grad * q).flatten(1).sum(1) + rate * ctx.dtau
         keep = ~passing
         grad, b = grad * keep[:, None, None], torch.where(keep, b, -1.0)  # the row 0 ≥ −1: always met
-        result, solve_s = self._solve(run, y0, grad, b, ctx.dtau, start)
+        result, solve_s = self._solve(run, y0, grad, b, ctx.dtau, start, centre)
         return result, result.y, None, solve_s
 
-    def _terms_only(self, run, y0, dtau, start):
+    def _terms_only(self, run, y0, dtau, start, centre):
         """The step's QP (its cut rows, empty) and the terms-only iterate: the QP without a barrier row,
         y0 itself unless a box or the paper's chunk smoothing moves it (then also its result)."""
         t0 = time.perf_counter()
         # Rows only grow within the step: the QP keeps each row's share of the solve (CutRows).
-        cuts = (self.qp or self._cut_qp).rows(y0, dtau, start=start, warm_start=run.warm, pinned=self.pinned)
+        cuts = (self.qp or self._cut_qp).rows(y0, dtau, start=start, warm_start=run.warm, pinned=self.pinned,
+                                              centre=centre)
         free = None
         if (self.smoothing is None or self.smoothing.of == "correction") and bool(self._in_box(run, y0, start).all()):
             base = y0  # the terms-only QP's solution is y0 itself: no solve
@@ -342,12 +367,12 @@ class CBFFM(SamplerCallback):
         through) is held to the exact minimum m(z) = min over waypoints and barriers instead,
         m(z_{k+1}) ≥ max((1 − αΔτ) m_k, m_k + (margin − m_k)/K_left): the worst waypoint climbs
         linearly to the margin, which the last step demands of every waypoint of the returned chunk, and
-        decays from above it no faster than the paper's (1 − αΔτ). Its cuts still linearise the soft-min h ≤ m
-        (``eq_log_exp``; Theorem 1) plus the gap m − h where it is taken, aimed at that target, and stop
-        at the first iterate whose every waypoint meets it; a chunk safe throughout keeps the paper's soft-min chain
-        h(z₁) ≥ (1 − αΔτ)^K h(z_{τ_s}). Paced on h instead, a recovering chunk's early targets are
-        vacuous (a sphere's m ≥ −1 while the soft-min of a plan through it falls below −1: nothing
-        moves until the last steps) and its cuts converge slowly on the soft-min near h = 0.
+        decays from above it no faster than the paper's (1 − αΔτ). Its cuts linearise that condition in
+        the barriers' distance form (:meth:`_recovery_row`) and stop at the first iterate whose every waypoint
+        meets it; a chunk safe throughout keeps the paper's soft-min chain h(z₁) ≥ (1 − αΔτ)^K h(z_{τ_s}).
+        Paced on h instead, a recovering chunk's early targets are vacuous (a sphere's m ≥ −1 while the
+        soft-min of a plan through it falls below −1: nothing moves until the last steps) and its cuts
+        converge slowly on the soft-min near h = 0.
         """
         target = (1.0 - self.alpha * ctx.dtau) * h
         if self.recovery == "finite_time":
@@ -365,18 +390,16 @@ class CBFFM(SamplerCallback):
         # h, and the small lift absorbs that once the iterates are close.
         lifted = target + 1e-7 * (1 + torch.where(passing, 0.0, target).abs())
         y, soft_y, exact_y = base_levels
-        level_y, result = torch.where(recovering, exact_y, soft_y), None
+        level_y, result, at_y = torch.where(recovering, exact_y, soft_y), None, None
         for _ in range(self.sqp_iters):
             unmet = level_y < target
             if not bool(unmet.any()) or (result is not None and bool((result.status[unmet] == RELAXED).all())):
                 break  # met, or every unmet sample's cut is incompatible with the box: more cuts won't help
-            h_y, g_y = self._timed_h_and_grad(run, y, kin)  # the Jacobian only once a cut is needed
+            if at_y is None:  # the Jacobian only once a cut is needed
+                at_y = self._timed_waypoints(run, y, kin)
             # Keep every linearisation, so a soft-min that switches waypoints between iterates keeps the
-            # earlier ones satisfied. A recovering chunk's cut aims h at the target less the gap m − h at y:
-            # the linearised h + gap then models m, and the cut asks m for the target, not the gap above it
-            # (which, step after step, would ratchet m up and the chunk away from the flow).
-            aim = lifted - torch.where(recovering, level_y - h_y, 0.0)
-            a, b = g_y, aim - h_y + (g_y * y).flatten(1).sum(1)
+            # earlier ones satisfied.
+            a, b = self._cut_row(at_y, y, lifted, recovering)
             if bool(passing.any()):  # the row 0 ≥ −1 (always met) for the samples passing through
                 a, b = a * (~passing)[:, None, None], torch.where(passing, -1.0, b)
             t0 = time.perf_counter()
@@ -389,14 +412,51 @@ class CBFFM(SamplerCallback):
             solve_s += time.perf_counter() - t0
             run.cuts += 1
             y = result.y
-            level_y = self._certified_level(run, y, kin, recovering)
+            at_y = self._timed_waypoints(run, y, kin)  # the new iterate's level, and its row if a cut follows
+            level_y, exact_y = self._level(at_y[0], recovering)
         if result is None:  # no cut was needed
             result = free if free is not None else project_halfspace(y0, torch.zeros_like(y0), torch.full_like(h, -1.0))
         if ctx.robot_state is not None and bool((level_y < target).any()):
             y, level_y = self._brake(run, y, level_y, target, ctx.robot_state.to(y), kin, recovering)
+            exact_y = None
         if ctx.step == ctx.num_steps - 1:
-            y = self._brake_final(run, y, ctx.robot_state, kin)
+            y = self._brake_final(run, y, ctx.robot_state, kin, exact_y)
         return result, y, torch.relu(target - level_y), solve_s
+
+    def _cut_row(self, at_y: tuple[torch.Tensor, torch.Tensor], y: torch.Tensor, lifted: torch.Tensor,
+                 recovering: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The cutting plane aᵀy' ≥ b at the iterate y (``at_y``: its per-waypoint values and gradients) that asks
+        its level for ``lifted``: the soft-min h linearised (``eq_log_exp``, ``eq_log_exp_deriv``), or for
+        ``recovering`` chunks :meth:`_recovery_row`."""
+        if bool(recovering.all()):
+            return self._recovery_row(*at_y, y, lifted)
+        h_y, g_y = chunk_barrier(*at_y, self.kappa)
+        a, b = g_y, lifted - h_y + (g_y * y).flatten(1).sum(1)
+        if bool(recovering.any()):
+            a_r, b_r = self._recovery_row(*at_y, y, lifted)
+            a, b = torch.where(recovering[:, None, None], a_r, a), torch.where(recovering, b_r, b)
+        return a, b
+
+    def _recovery_row(self, hs: torch.Tensor, gs: torch.Tensor, y: torch.Tensor,
+                      lifted: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """A recovering chunk's cut: every waypoint's h_ij ≥ t (t = ``lifted``), i.e. every margin
+        g_ij = φ_j(h_ij) − φ_j(t) ≥ 0 in barrier j's distance form φ_j (:meth:`Barrier.distance`: increasing,
+        the same sets), linearised as min g + aᵀ(y' − y) ≥ 0 with a the soft-min's gradient of g (``eq_log_exp_deriv``).
+
+        In h itself a squared-distance barrier's gradient 2(p − c) vanishes towards the obstacle's centre, where
+        a plan through it lies at h ≈ −r² over a whole stretch: the soft-min spreads over that stretch, its
+        gradient points mostly along the plan, and the cut asks steps of (t − h)/‖∇h‖ ≫ r: the waypoints
+        slide apart along the plan, which tears at the centre. The distance form's gradient has unit scale
+        there and points across the plan: the plan detours as a whole.
+        """
+        margins, slopes = [], []
+        for j, bar in enumerate(self.barriers):
+            phi, slope = bar.distance(hs[..., j])
+            margins.append(phi - bar.distance(lifted)[0][:, None])
+            slopes.append(slope)
+        g = torch.stack(margins, -1)
+        _, a = chunk_barrier(g, torch.stack(slopes, -1)[..., None] * gs, self.kappa)
+        return a, (a * y).flatten(1).sum(1) - g.flatten(1).amin(1)
 
     def _exact_min(self, run: _Run, q: torch.Tensor, kin: Kinematics) -> torch.Tensor:
         """The exact minimum over waypoints and barriers (B,): what the executed chunk must keep ≥ 0."""
@@ -405,11 +465,13 @@ class CBFFM(SamplerCallback):
         run.kin_s += time.perf_counter() - t0
         return out
 
-    def _brake_final(self, run: _Run, y: torch.Tensor, state: torch.Tensor | None, kin: Kinematics) -> torch.Tensor:
-        """The returned chunk itself, checked at every waypoint: where it is unsafe although the robot's
-        state is safe (the soft-min target h(hold) is below 0 when the state is closer to the zone than
-        ln(H)/κ), slow it down towards holding the state until every waypoint is safe (holding is)."""
-        run.exact_last = self._exact_min(run, y, kin)
+    def _brake_final(self, run: _Run, y: torch.Tensor, state: torch.Tensor | None, kin: Kinematics,
+                     exact: torch.Tensor | None = None) -> torch.Tensor:
+        """The returned chunk itself, checked at every waypoint (``exact``: its exact minimum, when known): where it
+        is unsafe although the robot's state is safe (the soft-min target h(hold) is below 0 when the state is
+        closer to the zone than ln(H)/κ), slow it down towards holding the state until every waypoint is safe
+        (holding is)."""
+        run.exact_last = self._exact_min(run, y, kin) if exact is None else exact
         if state is None:
             return y
         state = state.to(y)
@@ -461,14 +523,14 @@ class CBFFM(SamplerCallback):
         rows = torch.arange(y.shape[0])
         return cand[rows, pick], h_cand[rows, pick]
 
-    def _solve(self, run, y0, a, b, dtau, start):
+    def _solve(self, run, y0, a, b, dtau, start, centre):
         """One barrier row: closed form (``eq_qp_sol``) or the QP; several rows: the QP."""
         t0 = time.perf_counter()
         if self.qp is None and a.dim() == 3:
             result = project_halfspace(y0, a, b)
         else:
             qp = self.qp or self._cut_qp
-            result = qp.solve(y0, a, b, dtau, start=start, warm_start=run.warm)
+            result = qp.solve(y0, a, b, dtau, start=start, warm_start=run.warm, centre=centre)
             run.warm = result.warm_start()
         return result, time.perf_counter() - t0
 
@@ -518,6 +580,7 @@ class _Run:
     first_active: int  # the first step with τ ≥ τ_s
     box_steps: tuple[torch.Tensor, torch.Tensor] | None  # per-waypoint step limits of the box
     zero: torch.Tensor  # (B,) float64 zeros on the chunks' device
+    inactive: torch.Tensor = None  # (B,) False: the trace's ``active`` of the steps before τ_s
     pending: list[torch.Tensor] = field(default_factory=list)  # the iterates before τ_s (policy space)
     h_start: torch.Tensor | None = None  # h of the noise (B,)
     h_tau_s: torch.Tensor | None = None
@@ -536,6 +599,7 @@ class _Run:
 
     def __post_init__(self) -> None:
         self.decay = self.zero
+        self.inactive = torch.zeros_like(self.zero, dtype=torch.bool)
         self.relaxed = torch.zeros_like(self.zero, dtype=torch.long)
         self.singular, self.braked, self.unmet = (torch.zeros_like(self.relaxed) for _ in range(3))
         self.recovering = torch.zeros_like(self.zero, dtype=torch.bool)

@@ -112,10 +112,18 @@ class ChunkQP:
         tol: float = 1e-10,
         smooth_correction: bool = False,
         anchor_correction: bool = True,
+        smooth_prediction: bool = False,
     ) -> None:
         self.dt = float(dt)
         self.smoothing = float(smoothing)
         self.smooth_correction = bool(smooth_correction)
+        # λ‖D x̂₁‖² on the flow's prediction x̂₁ = z + (1 − τ)(v + δ) of the final chunk, with the correction
+        # measured there too, ½‖x̂₁' − x̂₁‖²: in y (÷ (1 − τ)²) the metric K = I/Δτ² + 2(λ/Δτ²)DᵀD about the
+        # centre o = (1 − Δτ/(1 − τ)) z (:meth:`rows`), the same filter (I + 2λDᵀD)⁻¹ of the prediction at
+        # every step count (the chunk form's weight relative to the correction is 2λΔτ²). Box-free only.
+        self.smooth_prediction = bool(smooth_prediction)
+        if self.smooth_prediction and (self.smooth_correction or vmin is not None or vmax is not None):
+            raise ValueError("ChunkQP(smooth_prediction=True): needs a box-free QP and the chunk's own smoothing")
         self.smooth_first = self.smooth_correction and bool(anchor_correction)  # δ₀/dt is smoothed too
         # Per-joint velocity bounds (one value or n): fixed at construction, so that one solver can
         # serve concurrent solves; nothing of a solve is kept on the instance.
@@ -135,6 +143,7 @@ class ChunkQP:
         start: torch.Tensor | None = None,
         warm_start: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
         primal: bool = False,
+        centre: torch.Tensor | None = None,
     ) -> QPResult:
         """Solve for y given y0 (B, H, n) and barrier rows ``a`` (B, H, n) or (B, m, H, n),
         ``b`` (B,) or (B, m); ``start`` (B, n) anchors the first velocity to the robot state.
@@ -146,7 +155,7 @@ class ChunkQP:
         B, H, n = y0.shape
         single = a.dim() == 3
         if self.vmin is None:  # no box: a projection with banded solves (CutRows)
-            cuts = self.rows(y0, dtau, warm_start=warm_start)
+            cuts = self.rows(y0, dtau, warm_start=warm_start, centre=centre)
             for a_r, b_r in zip([a] if single else a.unbind(1), b.reshape(B, -1).unbind(1), strict=True):
                 cuts.add(a_r, b_r)
             result = cuts.solve()
@@ -277,14 +286,18 @@ class ChunkQP:
         start: torch.Tensor | None = None,
         warm_start: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
         pinned: tuple[int, ...] = (),
+        centre: torch.Tensor | None = None,
     ) -> CutRows:
         """An empty set of barrier rows for the QP at y0 (B, H, n): add cutting planes one at a time
         with :meth:`CutRows.add` and solve with every row so far (:meth:`CutRows.solve`).
 
-        ``pinned``: waypoints held at y0's values (a sampler's inpainted start and goal); box-free only."""
+        ``pinned``: waypoints held at y0's values (a sampler's inpainted start and goal); box-free only.
+        ``centre``: with ``smooth_prediction``, o = (1 − Δτ/(1 − τ)) z, about which y is smoothed."""
         if pinned and self.vmin is not None:
             raise ValueError("ChunkQP.rows(pinned=...): pinned waypoints need a box-free QP")
-        return CutRows(self, y0, dtau, start, warm_start, pinned)
+        if self.smooth_prediction and centre is None:
+            raise ValueError("ChunkQP(smooth_prediction=True): pass centre=, (1 − Δτ/(1 − τ)) z")
+        return CutRows(self, y0, dtau, start, warm_start, pinned, None if centre is None else _np(centre))
 
     def _finish_subset(self, result: QPResult, moving: np.ndarray, y0, a, b, dtau, start) -> None:
         """Re-solve the still-moving samples from their current active sets; merge in place."""
@@ -356,8 +369,10 @@ class CutRows:
     """
 
     def __init__(self, qp: ChunkQP, y0: torch.Tensor, dtau: float, start: torch.Tensor | None,
-                 warm_start: tuple[np.ndarray, np.ndarray, np.ndarray] | None, pinned: tuple[int, ...] = ()) -> None:
+                 warm_start: tuple[np.ndarray, np.ndarray, np.ndarray] | None, pinned: tuple[int, ...] = (),
+                 centre: np.ndarray | None = None) -> None:
         self.qp, self.y0, self.dtau, self.start, self.warm = qp, y0, float(dtau), start, warm_start
+        self.centre = centre
         self.pinned = sorted({i % y0.shape[1] for i in pinned})
         self.a: list[torch.Tensor] = []  # rows as given (B, H, n) and their bounds (B,)
         self.b: list[torch.Tensor] = []
@@ -367,14 +382,18 @@ class CutRows:
     def _setup(self) -> None:
         """y_free, the tolerance and the row storage of the box-free solve (once per QP)."""
         qp, y = self.qp, _np(self.y0)
-        self._factor = _tridiagonal(y.shape[1], qp.dt, self.dtau, qp.smoothing, qp.smooth_first)
+        weight = qp.smoothing / self.dtau**2 if qp.smooth_prediction else qp.smoothing
+        self._factor = _tridiagonal(y.shape[1], qp.dt, self.dtau, weight, qp.smooth_first)
         chunk_smoothing = qp.smoothing > 0 and not qp.smooth_correction
         self._held = _pin_reach(*(x.tobytes() for x in self._factor), tuple(self.pinned)) if self.pinned else None
-        self._y_free = self._kinv(y) / self.dtau**2 if chunk_smoothing else y
-        if self._held is not None and chunk_smoothing:  # + W G⁻¹ y0_P: the free waypoints' pull to the pins
-            self._y_free += np.einsum("hp,bpn->bhn", self._held, y[:, self.pinned])
-            self._y_free[:, self.pinned] = y[:, self.pinned]
-        self._tol = qp.tol * (1.0 + _linear_term_max(y, qp, self.dtau))
+        u = y if self.centre is None else y - self.centre  # smoothed about the centre o: y = o + u
+        self._y_free = self._kinv(u) / self.dtau**2 if chunk_smoothing else u
+        if self._held is not None and chunk_smoothing:  # + W G⁻¹ u_P: the free waypoints' pull to the pins
+            self._y_free += np.einsum("hp,bpn->bhn", self._held, u[:, self.pinned])
+            self._y_free[:, self.pinned] = u[:, self.pinned]
+        if self.centre is not None:
+            self._y_free += self.centre
+        self._tol = qp.tol * (1.0 + _linear_term_max(u, qp, self.dtau))
         # ‖Tᵀa‖ ≥ ‖a‖·min(1, dt)/2 (T's inverse is a difference matrix of norm ≤ 2/min(1, dt)): rows
         # above this norm cannot fail the singularity test, which is evaluated only below it.
         self._sure_norm2 = 4e-20 / min(1.0, qp.dt) ** 2

@@ -29,6 +29,12 @@ class Smoothing:
     from where the robot is instead of shifting the whole chunk, first waypoint included, out
     of the servos' reach (no effect on ``of="chunk"``). ``of="chunk"``: the paper's ``λ‖D y‖²``
     (``eq_fm_cbf_const``), which also low-passes the policy's own motion at every active step.
+    ``of="prediction"``: the same on the flow's prediction of the final chunk,
+    ``½‖x̂₁' − x̂₁‖² + λ‖D x̂₁'‖²`` with x̂₁ = z + (1 − τ)(v + δ). The chunk form weighs its smoothing
+    2λΔτ² against the correction, so its last step — which sets the returned chunk, the flow jumping
+    onto its prediction there — filters by (I + 2λΔτ²DᵀD)⁻¹: for one λ, 256× weaker at 256 steps
+    than at 16. This form filters the prediction by (I + 2λDᵀD)⁻¹ at every step count (λ = λ_chunk Δτ²
+    gives the chunk form's strength at Δτ). Box-free only.
     """
 
     weight: float
@@ -42,8 +48,8 @@ class Smoothing:
         if not isinstance(self.weight, int | float) or not self.weight >= 0:
             raise ValueError(f"Smoothing(weight={self.weight!r}): must be a number >= 0")
         _positive(self.dt, "dt", "Smoothing")
-        if self.of not in ("correction", "chunk"):
-            raise ValueError(f"Smoothing(of={self.of!r}): expected 'correction' or 'chunk'")
+        if self.of not in ("correction", "chunk", "prediction"):
+            raise ValueError(f"Smoothing(of={self.of!r}): expected 'correction', 'chunk' or 'prediction'")
         if not isinstance(self.anchor, bool):
             raise ValueError(f"Smoothing(anchor={self.anchor!r}): expected true or false")
 

@@ -39,7 +39,7 @@ eval:
 safety:
   method: cbf_fm
   alpha: 5.0
-  kappa: 20.0           # 768 waypoint-barrier terms: a smoother soft-min needs far fewer cutting planes
+  kappa: 5.0            # 768 waypoint-barrier terms: a smoother soft-min needs far fewer cutting planes (20: 3x the cuts)
   tau_s: 0.7            # the plan's route is formed by then; the chunk smoothing below bends it around
   condition: discrete
   recovery: finite_time
@@ -48,8 +48,11 @@ safety:
   barriers:
     - {type: sphere, center: [4.5, 5.3], radius: 1.0}
     - {type: superellipse, center: [1.5, 4.8], order: 4, radius: 1.0}
-  # The paper's chunk smoothing λ‖D y‖² (eq_fm_cbf_const): without it the QP pushes each waypoint
-  # out along its own ∇h, the part of a plan crossing an obstacle splits to its entry and exit
-  # points and leaves a jump across (97 % trap at 16 steps); with it the plan detours as a whole.
+  # The paper's chunk smoothing λ‖D y‖² (eq_fm_cbf_const) on the flow's prediction of the final plan:
+  # without it the QP pushes each waypoint out along its own ∇h, the part of a plan crossing an
+  # obstacle splits to its entry and exit points and leaves a jump across (97 % trap at 16 steps);
+  # with it the plan detours as a whole. On the prediction, one weight serves every step count (on
+  # the iterate, of: chunk, the last step filters the plan by 2λΔτ²: 3000 at 16 steps is 11.72 here,
+  # and at 256 steps the plan kept the planner's jitter, curvature above FM's).
   terms:
-    - {type: smoothing, weight: 3000.0, dt: 1.0, of: chunk}
+    - {type: smoothing, weight: 11.72, dt: 1.0, of: prediction}

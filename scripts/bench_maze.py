@@ -4,7 +4,7 @@
     python scripts/bench_maze.py --episodes 100 --set policy.num_steps=16 [--json]
 
 Same seeds, planner, inpainting and metrics as ``barrierflow eval recipes/maze2d.yaml``; also reports
-CBF-FM's cuts per plan and its unmet steps (``cbf_unmet_steps``).
+both methods' mean curvature and acceleration, CBF-FM's cuts per plan and its unmet steps (``cbf_unmet_steps``).
 """
 
 from __future__ import annotations
@@ -48,6 +48,7 @@ def main(argv: list[str] | None = None) -> dict:
                                   "goal": torch.as_tensor(settings.goal)[None]})
     seconds = {mode: [] for mode in samplers}
     stats = {"safe": 0, "trap": 0, "cuts": 0.0, "unmet": 0}
+    shape = {mode: {"curvature": [], "accel": []} for mode in samplers}
     for trial in range(args.seed, args.seed + args.episodes):
         for mode, sampler in samplers.items():
             z0 = torch.randn(1, *policy.chunk_shape, generator=torch.Generator().manual_seed(trial))
@@ -55,9 +56,11 @@ def main(argv: list[str] | None = None) -> dict:
             t0 = time.perf_counter()
             z, trace = sampler.sample(z0=z0, condition=condition)
             seconds[mode].append(time.perf_counter() - t0)
+            plan = policy.action_space.to_physical(z.double())[0].numpy()
+            m = plan_metrics(plan, z[0].double().numpy(), barriers, settings.trap_jump, settings.accel_dt)
+            shape[mode]["curvature"].append(m["curvature"])
+            shape[mode]["accel"].append(m["accel"])
             if mode == "cbf_fm":
-                plan = policy.action_space.to_physical(z.double())[0].numpy()
-                m = plan_metrics(plan, z[0].double().numpy(), barriers, settings.trap_jump, settings.accel_dt)
                 stats["safe"] += min(m["bs"]) >= 0
                 stats["trap"] += m["trap"]
                 stats["cuts"] += float(np.nansum(trace.stack("cbf_cuts").numpy()))
@@ -66,13 +69,16 @@ def main(argv: list[str] | None = None) -> dict:
     out = {"episodes": args.episodes, "steps": recipe.policy.num_steps, "fm_ms": 1e3 * fm.mean(),
            "cbf_fm_ms": 1e3 * cbf.mean(), "ratio": cbf.mean() / fm.mean(), "ratio_median": float(np.median(cbf / fm)),
            "safe_trials": stats["safe"], "trap_trials": stats["trap"], "cuts_per_plan": stats["cuts"] / args.episodes,
-           "unmet_steps": stats["unmet"]}
+           "unmet_steps": stats["unmet"],
+           **{f"{key}_{mode}": float(np.mean(values)) for mode, keys in shape.items() for key, values in keys.items()}}
     if args.json:
         print(json.dumps(out))
     else:
         print(f"FM {out['fm_ms']:.1f} ms, CBF-FM {out['cbf_fm_ms']:.1f} ms per plan: {out['ratio']:.3f}× "
               f"(median of per-plan ratios {out['ratio_median']:.3f}); CBF-FM safe {stats['safe']}/{args.episodes}, "
-              f"trapped {stats['trap']}, {out['cuts_per_plan']:.1f} cuts per plan, {stats['unmet']} unmet steps")
+              f"trapped {stats['trap']}, {out['cuts_per_plan']:.1f} cuts per plan, {stats['unmet']} unmet steps; "
+              f"curvature FM {out['curvature_none']:.1f}, CBF-FM {out['curvature_cbf_fm']:.1f}; "
+              f"accel FM {out['accel_none']:.1f}, CBF-FM {out['accel_cbf_fm']:.2f}")
     return out
 
 

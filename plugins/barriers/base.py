@@ -80,3 +80,11 @@ class Barrier(ABC):
     def value(self, q: torch.Tensor, kinematics: Kinematics) -> torch.Tensor:
         """Per-waypoint ``h`` only (no Jacobian)."""
         return self.h_value(kinematics.position(q, self.frame))
+
+    def distance(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The barrier's distance form φ(h) of values ``h`` and its slope dφ/dh (both of h's shape).
+
+        φ is increasing with φ(0) = 0, so {h ≥ t} = {φ(h) ≥ φ(t)}, and its gradient φ'(h)∇h does not
+        vanish inside the obstacle (CBF-FM linearises it for chunks that must climb out). The default is
+        h itself, for barriers whose gradient has no such zero (a wall's is its unit normal)."""
+        return h, torch.ones_like(h)

@@ -45,6 +45,12 @@ class SphereBarrier(Barrier):
         diff = self._offset(p)
         return sum_last(diff * diff) - self.radius**2
 
+    def distance(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The signed distance ‖p − c‖ − r = √(h + r²) − r and its slope 1/(2‖p − c‖): the gradient
+        (p − c)/‖p − c‖ has unit norm where 2(p − c) vanishes, at the centre (there it is 0: singular)."""
+        d = (h + self.radius**2).clamp_min(0.0).sqrt()
+        return d - self.radius, 0.5 / d.clamp_min(1e-12 * self.radius)
+
     def _offset(self, p: torch.Tensor) -> torch.Tensor:
         c = per_waypoint(self.center, p, 1)
         if c.shape[-1] != p.shape[-1]:

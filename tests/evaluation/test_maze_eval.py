@@ -115,24 +115,31 @@ def _cbf_fm_plan(recipe, plan: torch.Tensor):
 
 
 @pytest.mark.parametrize("smoothing", [False, True])
-def test_recipe_cbf_fm_detours_a_plan_through_the_circle_instead_of_tearing_it(smoothing):
-    """A flow towards a straight plan through the circle (0.09 off its centre), pinned at both ends.
+@pytest.mark.parametrize("offset", [0.3, 0.09, 0.05])
+def test_recipe_cbf_fm_detours_a_plan_through_the_circle_instead_of_tearing_it(smoothing, offset):
+    """A flow towards a straight plan through the circle, ``offset`` from its centre, pinned at both ends.
 
-    Without the recipe's chunk smoothing the per-waypoint push along ∇h squeezes the crossing
-    segment to its entry and exit points and leaves a jump across the obstacle (a trap); with it
-    the plan bends around the circle as a whole. Both end safe.
-    """
+    In h = ‖p − c‖² − r² the waypoints of the crossing lie at h ≈ −r² with gradients 2(p − c) that vanish
+    towards the centre and point along the plan: a cut linearised there pushed the crossing's waypoints
+    apart along the plan and tore it (0.05 from the centre: a jump of 0.74 with the smoothing; without it
+    at every offset). The recovering chunk's cuts linearise the distance form ‖p − c‖ − r, whose gradient
+    has unit norm and points across the plan: it bends around the circle as a whole, with or without the
+    chunk smoothing, and ends at the margin."""
     import dataclasses
 
     recipe = load_recipe("maze2d", ["policy.num_steps=16"])
     assert recipe.safety.terms, "the maze recipe's CBF-FM smooths the chunk"
     if not smoothing:
         recipe = dataclasses.replace(recipe, safety=dataclasses.replace(recipe.safety, terms=[]))
-    ends = torch.tensor([[3.4, 2.3], [5.4, 8.3]], dtype=torch.float64)  # crosses 0.09 from the centre
+    center, along = torch.tensor([4.5, 5.3], dtype=torch.float64), torch.tensor([1.0, 3.0], dtype=torch.float64)
+    along = along / along.norm()
+    across = torch.stack([-along[1], along[0]])
+    ends = torch.stack([center - 3 * along, center + 3 * along]) + offset * across
     line = ends[0] + torch.linspace(0, 1, 384, dtype=torch.float64)[:, None] * (ends[1] - ends[0])
-    _, _, m, _ = _cbf_fm_plan(recipe, line)
-    assert m["bs"][0] >= 0
-    assert m["trap"] is not smoothing
+    z, _, m, trace = _cbf_fm_plan(recipe, line)
+    assert m["bs"][0] >= recipe.safety.margin - 1e-6 and bool(trace.summary["cbf_certified"].all())
+    jumps = torch.diff(z[0].double(), dim=0).norm(dim=1)
+    assert not m["trap"] and float(jumps.max()) < 0.1, float(jumps.max())
 
 
 @pytest.mark.parametrize("pinned", [False, True])
@@ -154,3 +161,54 @@ def test_recipe_cbf_fm_holds_the_inpainted_goal_in_its_qp(pinned):
     assert m["bs"][0] >= 0 and bool(trace.summary["cbf_certified"].all())
     assert torch.equal(z[:, [0, -1]], target[:, [0, -1]])
     assert m["trap"] is not pinned
+
+
+def test_recipe_smoothing_filters_the_plan_alike_at_16_and_256_steps():
+    """The recipe's CBF-FM on a flow concentrated on a jittery plan x̂ (a smooth arc plus white jitter, far
+    from the obstacles: no barrier row), 16 and 256 steps. Its smoothing acts on the flow's prediction of
+    the final plan, so the returned plan is x̂ filtered by (I + 2λDᵀD)⁻¹ with the ends held, at either step
+    count: checked against that closed form (a dense solve), and its curvature a fraction of x̂'s at both.
+    On the iterate (the paper's λ‖D y‖², of: chunk) the last step filters by (I + 2λΔτ²DᵀD)⁻¹: the weight
+    that smooths at 16 steps left the plan as jittery as the flow at 256 (curvature 0.9× x̂'s)."""
+    import dataclasses
+
+    from barrierflow.evaluation.maze import mode_callbacks
+    from barrierflow.flow import Sampler
+    from barrierflow.flow.inpaint import Inpaint
+    from barrierflow.kinematics import PointKinematics
+
+    space = load_planner(MazeSettings().checkpoint).action_space
+    kin = PointKinematics(2)
+    far = {"type": "sphere", "center": [0.9, 9.0], "radius": 0.3}  # never near the arc
+    s = torch.linspace(0, 1, 384, dtype=torch.float64)[:, None]
+    arc = torch.cat([3.0 + 2.0 * torch.cos(2 * s), 3.0 + 4.0 * torch.sin(2 * s)], 1)
+    plan = arc + 0.01 * torch.randn(384, 2, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    target = space.from_physical(plan[None]).float()
+    (term,) = load_recipe("maze2d").safety.terms
+    lam = term["weight"] / term["dt"] ** 2
+    # ½‖y − x̂‖² + λ‖Dy‖² over the free waypoints, the ends held at x̂'s (physical units)
+    D = np.diff(np.eye(384), axis=0)
+    K = np.eye(384) + 2 * lam * D.T @ D
+    x = space.to_physical(target.double())[0].numpy()
+    free = np.arange(1, 383)
+    expected = x.copy()
+    expected[free] = np.linalg.solve(K[np.ix_(free, free)], x[free] - K[np.ix_(free, [0, 383])] @ x[[0, 383]])
+
+    def velocity(z, tau, condition):
+        return (target - z) / (1 - tau.view(-1, 1, 1))
+
+    def curvature(p):
+        p = space.from_physical(torch.as_tensor(p)[None])[0].numpy()
+        return plan_metrics(p, p, [], 1.0, 0.01)["curvature"]
+
+    for steps in (16, 256):
+        recipe = load_recipe("maze2d", [f"policy.num_steps={steps}"])
+        recipe = dataclasses.replace(recipe, safety=dataclasses.replace(recipe.safety, barriers=[far]))
+        pins = Inpaint([0, 383])
+        sampler = Sampler(velocity, steps, callbacks=[pins, *mode_callbacks("cbf_fm", recipe, [], kin), pins],
+                          kinematics=kin, action_space=space, chunk_shape=(384, 2))
+        z0 = torch.randn(1, 384, 2, generator=torch.Generator().manual_seed(0))
+        z, _ = sampler.sample(z0=z0, condition={"pinned": target[:, [0, -1]]})
+        got = space.to_physical(z.double())[0].numpy()
+        np.testing.assert_allclose(got, expected, atol=1e-4)
+        assert curvature(got) < 0.3 * curvature(x), (steps, curvature(got), curvature(x))
