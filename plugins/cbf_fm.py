@@ -158,6 +158,8 @@ class CBFFM(SamplerCallback):
 
     def waypoint_h(self, q: torch.Tensor, kin: Kinematics) -> torch.Tensor:
         """Exact per-waypoint barrier values (B, H, m) of every barrier."""
+        if len(self.barriers) == 1:  # a view instead of a copy
+            return self.barriers[0].value(q, kin).unsqueeze(-1)
         return torch.stack([bar.value(q, kin) for bar in self.barriers], dim=-1)
 
     def chunk_h_and_grad(self, q: torch.Tensor, kin: Kinematics) -> tuple[torch.Tensor, torch.Tensor]:
@@ -166,6 +168,9 @@ class CBFFM(SamplerCallback):
 
     def waypoint_h_and_grad(self, q: torch.Tensor, kin: Kinematics) -> tuple[torch.Tensor, torch.Tensor]:
         """Per-waypoint values (B, H, m) and gradients ∇_q h (B, H, m, n) of every barrier."""
+        if len(self.barriers) == 1:  # views instead of copies
+            h, g = self.barriers[0].evaluate(q, kin)
+            return h.unsqueeze(-1), g.unsqueeze(-2)
         hs, gs = zip(*(bar.evaluate(q, kin) for bar in self.barriers), strict=True)
         return torch.stack(hs, -1), torch.stack(gs, -2)
 
@@ -276,12 +281,15 @@ class CBFFM(SamplerCallback):
             result, y, residual, solve_s = self._discrete_step(
                 run, ctx, kin, h, exact[-3], y0, recovering, passing, start, cuts, free, (base, soft[-1], exact[-1]),
                 solve_s)
-        run.relaxed += (result.status == RELAXED).long()
+        closed_form = self.qp is None and self.condition == "continuous"  # eq_qp_sol: never relaxed, y = y0 + μa
+        if not closed_form:
+            run.relaxed += (result.status == RELAXED).long()
         run.singular += (result.status == SINGULAR).long()
         delta_phys = (y - y0) / ctx.dtau
         ctx.trace.log("h", h)
         mu = result.mu if result.mu.dim() == 1 else result.mu.sum(1)
-        ctx.trace.log("active", (mu > 0) | (delta_phys.flatten(1).abs().amax(1) > 0))
+        moved = mu > 0 if closed_form else (mu > 0) | (delta_phys.flatten(1).abs().amax(1) > 0)
+        ctx.trace.log("active", moved)
         ctx.trace.log("qp_status", result.status)
         ctx.trace.log("solve_ms", solve_s * 1e3)
         ctx.trace.log("cbf_ms", (time.perf_counter() - t0) * 1e3)

@@ -67,7 +67,7 @@ def project_halfspace(y0: torch.Tensor, a: torch.Tensor, b: torch.Tensor, eps: f
     gap = b - (a * y0).flatten(1).sum(1)
     norm2 = (a * a).flatten(1).sum(1)
     singular = norm2 < eps
-    mu = torch.where(singular, torch.zeros_like(gap), torch.relu(gap) / norm2.clamp_min(eps))
+    mu = torch.where(singular, 0.0, torch.relu(gap) / norm2.clamp_min(eps))
     status = torch.where(singular & (gap > 0), SINGULAR, OPTIMAL)
     return QPResult(y0 + mu.view(-1, 1, 1) * a, mu, status, torch.zeros_like(mu), 0)
 

@@ -24,7 +24,7 @@ class SampleTrace:
         """Record ``value`` under ``key`` for the current step."""
         if not self.steps:
             raise RuntimeError("SampleTrace.log called before the first step began")
-        self.steps[-1][key] = value.detach() if isinstance(value, torch.Tensor) else value
+        self.steps[-1][key] = value.detach() if isinstance(value, torch.Tensor) and value.requires_grad else value
 
     def begin_step(self, step: int, tau: float) -> None:
         self.steps.append({"step": step, "tau": tau})
