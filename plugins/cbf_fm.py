@@ -260,15 +260,20 @@ class CBFFM(SamplerCallback):
             # The discrete condition needs no Jacobian here: h of the chunk, of the flow's prediction
             # (pass-through) and of the terms-only iterate (first cut), with the iterates before τ_s
             # at the first active step, in one batched evaluation.
+            # With Smoothing(of="prediction") also the terms-only iterate's prediction (a recovering chunk's level).
             cuts, free, base, solve_s = self._terms_only(run, y0, ctx.dtau, start, centre)
             x1 = q + (1.0 - ctx.tau) * dq
             chunks = [q, x1, base]
+            if self._of_prediction:
+                chunks.append(q + (base - q) * ((1.0 - ctx.tau) / ctx.dtau))
+            n_own = len(chunks)
             if run.pending:
                 chunks.insert(0, ctx.action_space.to_physical(torch.cat(run.pending)).to(torch.float64))
             soft, exact = (x.view(-1, ctx.batch_size) for x in self._timed_levels(run, torch.cat(chunks), kin))
-            h = soft[-3]
-            self._settle(run, ctx, kin, h, soft[:-3])
-            passing = self._passing_through(run, q, dq, h, ctx, kin, start, x1=(x1, soft[-2]))
+            k = soft.shape[0] - n_own  # the iterates before τ_s come first
+            h = soft[k]
+            self._settle(run, ctx, kin, h, soft[:k])
+            passing = self._passing_through(run, q, dq, h, ctx, kin, start, x1=(x1, soft[k + 1]))
         run.active_steps += 1
         recovering = (h < 0) & ~passing if self.recovery == "finite_time" else torch.zeros_like(h, dtype=torch.bool)
         if self.condition == "discrete":  # once unsafe, a chunk climbs by its exact minimum to the end
@@ -279,8 +284,8 @@ class CBFFM(SamplerCallback):
                                                                  centre)
         else:
             result, y, residual, solve_s = self._discrete_step(
-                run, ctx, kin, h, exact[-3], y0, recovering, passing, start, cuts, free, (base, soft[-1], exact[-1]),
-                solve_s)
+                run, ctx, kin, q, h, exact[k], y0, recovering, passing, start, cuts, free,
+                (base, soft[k + 2], exact[k + 2]), exact[k + 3] if self._of_prediction else None, solve_s)
         closed_form = self.qp is None and self.condition == "continuous"  # eq_qp_sol: never relaxed, y = y0 + μa
         if not closed_form:
             run.relaxed += (result.status == RELAXED).long()
@@ -363,13 +368,21 @@ class CBFFM(SamplerCallback):
             run.warm, base = cuts.warm, free.y
         return cuts, free, base, time.perf_counter() - t0
 
-    def _discrete_step(self, run, ctx, kin, h, exact, y0, recovering, passing, start, cuts, free, base_levels,
-                       solve_s):
+    def _discrete_step(self, run, ctx, kin, q, h, exact, y0, recovering, passing, start, cuts, free, base_levels,
+                       base_ahead, solve_s):
         """h(z_{k+1}) ≥ (1 − αΔτ) h(z_k) on the Euler iterate, by cutting planes from z + vΔτ (``exact``: the
         exact minimum over waypoints of z_k, the level a recovering chunk climbs by).
 
         The first linearisation is at the terms-only iterate (``base_levels``: it, its h and its exact
         minimum); a step whose iterate already meets the target needs no cut.
+
+        With ``Smoothing(of="prediction")`` the QP corrects the flow's prediction of the final chunk,
+        P(y) = z + (1 − τ)/Δτ · (y − z), and a recovering chunk is held there instead: m(P(y)) ≥ margin at every
+        recovering step (``base_ahead``: m of the terms-only iterate's prediction), its rows linearised at P(y).
+        The iterate moves Δτ/(1 − τ) of the way to that prediction, so it still climbs out within the remaining
+        steps, and at the last step P(y) = y: the returned chunk is held at the margin at every waypoint as
+        before. Held on the iterate itself, the chunk's noise left at τ_s (in y, unlike in P(y)) made its
+        exact minimum jump between noisy waypoints, 3–7 cuts a step.
 
         A recovering chunk (finite-time recovery; h < 0 at this or an earlier active step, not passing
         through) is held to the exact minimum m(z) = min over waypoints and barriers instead,
@@ -387,6 +400,11 @@ class CBFFM(SamplerCallback):
             climb = torch.maximum((1.0 - self.alpha * ctx.dtau) * exact,
                                   exact + (self.margin - exact) / (ctx.num_steps - ctx.step))
             target = torch.where(recovering, climb, target)
+        ahead = None  # a recovering chunk's prediction P(y) = shift + scale·y (Smoothing(of="prediction"))
+        if base_ahead is not None and bool(recovering.any()):
+            scale = torch.where(recovering, (1.0 - ctx.tau) / ctx.dtau, 1.0)
+            ahead = ((1.0 - scale)[:, None, None] * q, scale)
+            target = torch.where(recovering, torch.full_like(target, self.margin), target)
         target = torch.where(passing, -math.inf, target)
         if start is not None:
             # A from-state box keeps the chunk near the robot: the level that holding the state
@@ -398,16 +416,23 @@ class CBFFM(SamplerCallback):
         # h, and the small lift absorbs that once the iterates are close.
         lifted = target + 1e-7 * (1 + torch.where(passing, 0.0, target).abs())
         y, soft_y, exact_y = base_levels
-        level_y, result, at_y = torch.where(recovering, exact_y, soft_y), None, None
+        if ahead is not None:
+            exact_y = torch.where(recovering, base_ahead, exact_y)
+        view = (lambda c: c) if ahead is None else (lambda c: ahead[0] + ahead[1][:, None, None] * c)
+        level_y, result, at_y, aims = torch.where(recovering, exact_y, soft_y), None, None, None
         for _ in range(self.sqp_iters):
             unmet = level_y < target
             if not bool(unmet.any()) or (result is not None and bool((result.status[unmet] == RELAXED).all())):
                 break  # met, or every unmet sample's cut is incompatible with the box: more cuts won't help
             if at_y is None:  # the Jacobian only once a cut is needed
-                at_y = self._timed_waypoints(run, y, kin)
+                at_y = self._timed_waypoints(run, view(y), kin)
+            if aims is None and bool(recovering.any()):  # the target in each barrier's distance form (B, m)
+                aims = torch.stack([bar.distance(lifted)[0] for bar in self.barriers], -1)
             # Keep every linearisation, so a soft-min that switches waypoints between iterates keeps the
             # earlier ones satisfied.
-            a, b = self._cut_row(at_y, y, lifted, recovering)
+            a, b = self._cut_row(at_y, view(y), lifted, aims, recovering)
+            if ahead is not None:  # aᵀP(y') ≥ b in y': (scale·a)ᵀy' ≥ b − aᵀshift
+                a, b = a * ahead[1][:, None, None], b - (a * ahead[0]).flatten(1).sum(1)
             if bool(passing.any()):  # the row 0 ≥ −1 (always met) for the samples passing through
                 a, b = a * (~passing)[:, None, None], torch.where(passing, -1.0, b)
             t0 = time.perf_counter()
@@ -420,7 +445,7 @@ class CBFFM(SamplerCallback):
             solve_s += time.perf_counter() - t0
             run.cuts += 1
             y = result.y
-            at_y = self._timed_waypoints(run, y, kin)  # the new iterate's level, and its row if a cut follows
+            at_y = self._timed_waypoints(run, view(y), kin)  # the new iterate's level, and its row if a cut follows
             level_y, exact_y = self._level(at_y[0], recovering)
         if result is None:  # no cut was needed
             result = free if free is not None else project_halfspace(y0, torch.zeros_like(y0), torch.full_like(h, -1.0))
@@ -432,24 +457,25 @@ class CBFFM(SamplerCallback):
         return result, y, torch.relu(target - level_y), solve_s
 
     def _cut_row(self, at_y: tuple[torch.Tensor, torch.Tensor], y: torch.Tensor, lifted: torch.Tensor,
-                 recovering: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+                 aims: torch.Tensor | None, recovering: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The cutting plane aᵀy' ≥ b at the iterate y (``at_y``: its per-waypoint values and gradients) that asks
         its level for ``lifted``: the soft-min h linearised (``eq_log_exp``, ``eq_log_exp_deriv``), or for
-        ``recovering`` chunks :meth:`_recovery_row`."""
+        ``recovering`` chunks :meth:`_recovery_row` (``aims``: ``lifted`` in each barrier's distance form)."""
         if bool(recovering.all()):
-            return self._recovery_row(*at_y, y, lifted)
+            return self._recovery_row(*at_y, y, aims)
         h_y, g_y = chunk_barrier(*at_y, self.kappa)
         a, b = g_y, lifted - h_y + (g_y * y).flatten(1).sum(1)
         if bool(recovering.any()):
-            a_r, b_r = self._recovery_row(*at_y, y, lifted)
+            a_r, b_r = self._recovery_row(*at_y, y, aims)
             a, b = torch.where(recovering[:, None, None], a_r, a), torch.where(recovering, b_r, b)
         return a, b
 
     def _recovery_row(self, hs: torch.Tensor, gs: torch.Tensor, y: torch.Tensor,
-                      lifted: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """A recovering chunk's cut: every waypoint's h_ij ≥ t (t = ``lifted``), i.e. every margin
-        g_ij = φ_j(h_ij) − φ_j(t) ≥ 0 in barrier j's distance form φ_j (:meth:`Barrier.distance`: increasing,
-        the same sets), linearised as min g + aᵀ(y' − y) ≥ 0 with a the soft-min's gradient of g (``eq_log_exp_deriv``).
+                      aims: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """A recovering chunk's cut: every waypoint's h_ij ≥ t, i.e. every margin g_ij = φ_j(h_ij) − φ_j(t) ≥ 0
+        in barrier j's distance form φ_j (:meth:`Barrier.distance`: increasing, the same sets; ``aims`` (B, m):
+        φ_j(t)), linearised as min g + aᵀ(y' − y) ≥ 0 with a the soft-min's gradient of g (``eq_log_exp_deriv``:
+        Σ_j λ_ij φ_j'(h_ij) ∇h_ij with weights λ = softmax(−κg)).
 
         In h itself a squared-distance barrier's gradient 2(p − c) vanishes towards the obstacle's centre, where
         a plan through it lies at h ≈ −r² over a whole stretch: the soft-min spreads over that stretch, its
@@ -457,14 +483,12 @@ class CBFFM(SamplerCallback):
         slide apart along the plan, which tears at the centre. The distance form's gradient has unit scale
         there and points across the plan: the plan detours as a whole.
         """
-        margins, slopes = [], []
-        for j, bar in enumerate(self.barriers):
-            phi, slope = bar.distance(hs[..., j])
-            margins.append(phi - bar.distance(lifted)[0][:, None])
-            slopes.append(slope)
-        g = torch.stack(margins, -1)
-        _, a = chunk_barrier(g, torch.stack(slopes, -1)[..., None] * gs, self.kappa)
-        return a, (a * y).flatten(1).sum(1) - g.flatten(1).amin(1)
+        phis, slopes = zip(*(bar.distance(hs[..., j]) for j, bar in enumerate(self.barriers)), strict=True)
+        g = (torch.stack(phis, -1) - aims[:, None]).flatten(1)
+        B, H, m, n = gs.shape
+        weights = torch.softmax(g * -self.kappa, dim=1) * torch.stack(slopes, -1).flatten(1)
+        a = torch.bmm(weights.view(B * H, 1, m), gs.view(B * H, m, n)).view(B, H, n)
+        return a, (a.flatten(1) * y.flatten(1)).sum(1) - g.amin(1)
 
     def _exact_min(self, run: _Run, q: torch.Tensor, kin: Kinematics) -> torch.Tensor:
         """The exact minimum over waypoints and barriers (B,): what the executed chunk must keep ≥ 0."""

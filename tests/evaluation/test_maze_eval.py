@@ -12,6 +12,7 @@ from barrierflow.cli.eval_maze import MAZE_MODES as CLI_MODES
 from barrierflow.cli.main import main
 from barrierflow.config import load_recipe, to_dict
 from barrierflow.evaluation.maze import MAZE_MODES, MazeSettings, check_setup, evaluate_maze, plan_metrics
+from barrierflow.kinematics import PointKinematics
 from barrierflow.plugins.barriers.sphere import SphereBarrier
 from barrierflow.policies.planner.module import PlannerModule, load_planner, save_planner
 
@@ -89,9 +90,10 @@ def test_every_mode_end_to_end_through_the_cli(tiny_run, capsys):
     assert [t["seed"] for t in none] == [1000]
 
 
-def _cbf_fm_plan(recipe, plan: torch.Tensor):
+def _cbf_fm_plan(recipe, plan: torch.Tensor, extra=()):
     """The recipe's CBF-FM (16 steps) on a flow concentrated on ``plan`` (384, 2) past the circle at
-    (4.5, 5.3), r = 1, start and goal inpainted: the plan, its metrics and the sampler's trace."""
+    (4.5, 5.3), r = 1, start and goal inpainted (``extra`` callbacks after them): the plan, its metrics and
+    the sampler's trace."""
     from barrierflow.evaluation.maze import mode_callbacks
     from barrierflow.flow import Sampler
     from barrierflow.flow.inpaint import Inpaint
@@ -106,7 +108,7 @@ def _cbf_fm_plan(recipe, plan: torch.Tensor):
         return (target - z) / (1 - tau.view(-1, 1, 1))
 
     pins = Inpaint([0, 383])
-    callbacks = [pins, *mode_callbacks("cbf_fm", recipe, [circle], kin), pins]
+    callbacks = [pins, *mode_callbacks("cbf_fm", recipe, [circle], kin), pins, *extra]
     sampler = Sampler(velocity, 16, callbacks=callbacks, kinematics=kin, action_space=space, chunk_shape=(384, 2))
     z0 = torch.randn(1, 384, 2, generator=torch.Generator().manual_seed(0))
     z, trace = sampler.sample(z0=z0, condition={"pinned": target[:, [0, -1]]})
@@ -212,3 +214,40 @@ def test_recipe_smoothing_filters_the_plan_alike_at_16_and_256_steps():
         got = space.to_physical(z.double())[0].numpy()
         np.testing.assert_allclose(got, expected, atol=1e-4)
         assert curvature(got) < 0.3 * curvature(x), (steps, curvature(got), curvature(x))
+
+
+def test_recipe_cbf_fm_holds_a_recovering_plans_prediction_at_the_margin():
+    """With the recipe's Smoothing(of="prediction") a recovering chunk is held where its QP acts: the flow's
+    prediction of the final plan after the step, P = z_k + (1 − τ_k)/Δτ · (z_{k+1} − z_k), has every waypoint at
+    the margin of both obstacles at every recovering step (recomputed here from the sampler's iterates and the
+    barriers' values), and at the last step P is the returned plan itself. The flow goes straight through the
+    circle: the iterates are inside it at τ_s."""
+    from barrierflow.flow import SamplerCallback
+    from barrierflow.registry import build_plugin
+
+    class Iterates(SamplerCallback):
+        def __init__(self):
+            self.z = []
+
+        def on_step_end(self, ctx):
+            self.z.append((ctx.tau, ctx.z.double(), ctx.z_next.double()))
+
+    recipe = load_recipe("maze2d", ["policy.num_steps=16"])
+    ends = torch.tensor([[3.4, 2.3], [5.4, 8.3]], dtype=torch.float64)
+    line = ends[0] + torch.linspace(0, 1, 384, dtype=torch.float64)[:, None] * (ends[1] - ends[0])
+    record = Iterates()
+    _, _, _, trace = _cbf_fm_plan(recipe, line, [record])
+    space = load_planner(MazeSettings().checkpoint).action_space
+    kin = PointKinematics(2)
+    barriers = [build_plugin(spec) for spec in recipe.safety.barriers]
+    recovering = [k for k, step in enumerate(trace.steps) if bool(step.get("cbf_recovering", torch.zeros(1)).any())]
+    assert recovering and recovering[-1] == 15
+    for k in recovering:
+        tau, z, z_next = record.z[k]
+        q, q_next = space.to_physical(z), space.to_physical(z_next)
+        ahead = q + (1 - tau) * 16 * (q_next - q)
+        worst = min(float(bar.value(ahead, kin).min()) for bar in barriers)
+        assert worst >= recipe.safety.margin - 1e-4, (k, worst)
+        if k == recovering[0]:
+            assert min(float(bar.value(q, kin).min()) for bar in barriers) < 0
+    assert bool(trace.summary["cbf_certified"].all())
