@@ -20,7 +20,8 @@ class TrainConfig:
     ``cache`` decodes the dataset once into memory (images as uint8; fast on CPU, memory grows
     with the frames); ``cache: false`` streams it (:class:`barrierflow.training.streaming.
     StreamedDataset`: images decoded per item, ``stream_cache_mb`` of encoded row groups kept
-    per worker), so memory stays flat in the number of frames.
+    per worker), so memory stays flat in the number of frames; with ``prefetch`` and no workers a
+    background thread fetches the next streamed batches while the step runs.
     """
 
     dataset: str | None = None
@@ -39,6 +40,7 @@ class TrainConfig:
     num_workers: int = 0
     cache: bool = True
     stream_cache_mb: float = 256.0
+    prefetch: bool = True
     val_fraction: float = 0.1
     val_every: int = 250
     val_batches: int = 8

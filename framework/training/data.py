@@ -1,7 +1,11 @@
-"""Resumable, rank-aware batch order: batch ``k`` is a pure function of (seed, k, rank)."""
+"""Resumable, rank-aware batch order: batch ``k`` is a pure function of (seed, k, rank); batches
+fetched ahead by a background thread."""
 
 from __future__ import annotations
 
+import contextlib
+import queue
+import threading
 from collections.abc import Iterator
 
 import torch
@@ -43,3 +47,46 @@ class ResumableBatchSampler(Sampler[list[int]]):
 
     def __len__(self) -> int:
         return self.per_epoch
+
+
+def prefetched[T](batches: Iterator[T], depth: int = 2) -> Iterator[T]:
+    """``batches`` in order, fetched up to ``depth`` ahead by a background thread.
+
+    A streamed dataset's decoding (the image decoders release the GIL) then overlaps the training
+    step, as DataLoader workers overlap it in LeRobot's training, without a worker process's copy of
+    the dataset and its cache. The items must not draw from torch's global RNG: the order of the
+    draws between the two threads would vary. An exception in the thread is raised here.
+    """
+    ready: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    end = object()
+
+    def put(entry: tuple) -> bool:
+        while not stop.is_set():
+            with contextlib.suppress(queue.Full):
+                ready.put(entry, timeout=0.1)
+                return True
+        return False
+
+    def produce() -> None:
+        try:
+            for batch in batches:
+                if not put((batch, None)):
+                    return
+            put((end, None))
+        except BaseException as err:  # handed to the consumer
+            put((end, err))
+
+    thread = threading.Thread(target=produce, name="prefetch", daemon=True)
+    thread.start()
+    try:
+        while True:
+            batch, err = ready.get()
+            if err is not None:
+                raise err
+            if batch is end:
+                return
+            yield batch
+    finally:
+        stop.set()  # the producer returns within its put timeout
+        thread.join()

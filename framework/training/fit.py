@@ -44,6 +44,7 @@ RESUME_SAFE = (
     "train.num_workers",
     "train.cache",
     "train.stream_cache_mb",
+    "train.prefetch",
 )
 
 
@@ -225,6 +226,7 @@ def fit_recipe(recipe: Recipe, out: str | Path, resume: bool) -> dict[str, Any] 
         log_every=tc.log_every,
         seed=tc.seed,
         num_workers=tc.num_workers,
+        prefetch=tc.prefetch and not tc.cache and tc.num_workers == 0,  # streamed items decode during the step
         optim=optim_settings(tc, module.optim),
     )
     try:

@@ -56,7 +56,9 @@ class StreamedDataset(torch.utils.data.Dataset):
                     numeric[k].append(_column_array(table.column(k))[keep])
                 self._where += [(fi, rg, int(i)) for i in keep]
         self.columns = {k: np.concatenate(v) if v else np.zeros(0) for k, v in numeric.items()}
-        self._row_of = {int(a): r for r, a in enumerate(self.columns["index"])}
+        index = self.columns["index"].astype(np.int64)
+        self._row_of = np.full(int(index.max()) + 1 if index.size else 0, -1, dtype=np.int64)  # absolute -> row
+        self._row_of[index] = np.arange(index.size)
         self._bounds = {
             int(e): (int(meta.episodes[int(e)]["dataset_from_index"]), int(meta.episodes[int(e)]["dataset_to_index"]))
             for e in np.unique(self.columns["episode_index"])
@@ -77,8 +79,7 @@ class StreamedDataset(torch.utils.data.Dataset):
         start, end = self._bounds[episode]
         for key, offsets in self.deltas.items():
             want = absolute + offsets
-            rows = [self._row_of[int(a)] for a in np.clip(want, start, end - 1)]
-            item[key] = torch.as_tensor(np.stack([c[key][i] for i in rows]))
+            item[key] = torch.as_tensor(c[key][self._row_of[np.clip(want, start, end - 1)]])
             item[f"{key}_is_pad"] = torch.as_tensor((want < start) | (want >= end))
         if self.image_keys:
             fi, rg, offset = self._where[r]

@@ -17,7 +17,7 @@ from torch.utils.data import DataLoader, Dataset
 from barrierflow.training import checkpoint as ckpt
 from barrierflow.training import distributed
 from barrierflow.training.callbacks import Callback
-from barrierflow.training.data import ResumableBatchSampler
+from barrierflow.training.data import ResumableBatchSampler, prefetched
 from barrierflow.training.module import OptimSettings, PolicyModule
 from barrierflow.training.serialize import rng_state, seed_everything, set_rng_state
 
@@ -42,7 +42,8 @@ class Trainer:
     also written at the end. With ``WORLD_SIZE > 1`` in the environment (torchrun or
     :func:`barrierflow.training.distributed.spawn`) the module is wrapped in DDP. ``optim``
     (the run's optimiser settings) is passed to ``module.configure_optimizers``; None keeps the
-    module's own ``module.optim``.
+    module's own ``module.optim``. ``prefetch`` fetches training batches ahead in a background
+    thread (:func:`~barrierflow.training.data.prefetched`; for datasets whose items draw no random numbers).
     """
 
     def __init__(
@@ -62,6 +63,7 @@ class Trainer:
         log_every: int = 10,
         seed: int = 0,
         num_workers: int = 0,
+        prefetch: bool = False,
         device: str | torch.device | None = None,
         optim: OptimSettings | None = None,
     ) -> None:
@@ -79,7 +81,7 @@ class Trainer:
         self.checkpoint_every, self.keep_checkpoints = checkpoint_every, keep_checkpoints
         self.callbacks = list(callbacks)
         self.logger, self.log_every = logger, log_every
-        self.seed, self.num_workers = seed, num_workers
+        self.seed, self.num_workers, self.prefetch = seed, num_workers, prefetch
         self.optim = optim
         self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
         self.step = 0
@@ -129,7 +131,7 @@ class Trainer:
         if self.world > 1:
             step_fn = nn.parallel.DistributedDataParallel(step_fn)
         loader = self._loader(train_data, start=self.step * self.accumulate)
-        batches = iter(loader)
+        batches = prefetched(iter(loader)) if self.prefetch else iter(loader)
         module.on_fit_start()
         self._emit("on_fit_start", module)
         if self.logger is not None and self.is_main:

@@ -178,3 +178,48 @@ def test_validation_does_not_perturb_training(tmp_path):
     tb.fit(b, DictData(), val_data=DictData(16, seed=1))
     assert [h["loss"] for h in ta.history] == [h["loss"] for h in tb.history]
     assert [v["step"] for v in tb.val_history] == [2, 4, 6]
+
+
+def test_prefetched_yields_every_batch_in_order_and_raises_the_producers_error():
+    """Bug caught: a prefetcher that drops, reorders or duplicates batches, swallows an error of the
+    data path, or leaves its thread running (and reading ahead) after the consumer stops."""
+    import threading
+
+    from barrierflow.training.data import prefetched
+
+    for depth in (1, 2, 5):
+        assert list(prefetched(iter(range(50)), depth=depth)) == list(range(50))
+
+    def failing():
+        yield from range(3)
+        raise OSError("truncated parquet file")
+
+    got = []
+    with pytest.raises(OSError, match="truncated parquet"):
+        for b in prefetched(failing()):
+            got.append(b)
+    assert got == [0, 1, 2]
+
+    read = []
+
+    def endless():
+        while True:
+            read.append(len(read))
+            yield read[-1]
+
+    before = threading.active_count()
+    batches = prefetched(endless(), depth=2)
+    assert [next(batches) for _ in range(4)] == [0, 1, 2, 3]
+    batches.close()
+    assert threading.active_count() == before
+    assert len(read) <= 4 + 2 + 1  # at most depth queued and one in flight beyond what was consumed
+
+
+def test_prefetch_trains_bit_identically(tmp_path):
+    """The same losses, RNG draws and weights with and without the prefetch thread (the module draws
+    from the global RNG in its training step, the dataset does not)."""
+    (plain, plain_module), (ahead, ahead_module) = (_run(tmp_path / str(p), prefetch=p) for p in (False, True))
+    record = lambda t: [(h["loss"], h["py"], h["lr"]) for h in t.history]  # noqa: E731
+    assert record(plain) == record(ahead)
+    for (k, a), b in zip(plain_module.state_dict().items(), ahead_module.state_dict().values(), strict=True):
+        assert torch.equal(a, b), k
