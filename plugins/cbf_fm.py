@@ -261,11 +261,14 @@ class CBFFM(SamplerCallback):
             # (pass-through) and of the terms-only iterate (first cut), with the iterates before τ_s
             # at the first active step, in one batched evaluation.
             # With Smoothing(of="prediction") also the terms-only iterate's prediction (a recovering chunk's level).
+            # A chunk held on its prediction from an earlier step on needs no level of the terms-only iterate itself.
             cuts, free, base, solve_s = self._terms_only(run, y0, ctx.dtau, start, centre)
             x1 = q + (1.0 - ctx.tau) * dq
-            chunks = [q, x1, base]
+            chunks = [q, x1]
+            if not (self._of_prediction and bool(run.recovering.all())):
+                chunks.append(base)
             if self._of_prediction:
-                chunks.append(q + (base - q) * ((1.0 - ctx.tau) / ctx.dtau))
+                chunks.append(torch.lerp(q, base, (1.0 - ctx.tau) / ctx.dtau))
             n_own = len(chunks)
             if run.pending:
                 chunks.insert(0, ctx.action_space.to_physical(torch.cat(run.pending)).to(torch.float64))
@@ -274,6 +277,7 @@ class CBFFM(SamplerCallback):
             h = soft[k]
             self._settle(run, ctx, kin, h, soft[:k])
             passing = self._passing_through(run, q, dq, h, ctx, kin, start, x1=(x1, soft[k + 1]))
+            base_levels = (base, soft[k + 2], exact[k + 2])  # skipped: the prediction's (read only for passing chunks)
         run.active_steps += 1
         recovering = (h < 0) & ~passing if self.recovery == "finite_time" else torch.zeros_like(h, dtype=torch.bool)
         if self.condition == "discrete":  # once unsafe, a chunk climbs by its exact minimum to the end
@@ -284,12 +288,12 @@ class CBFFM(SamplerCallback):
                                                                  centre)
         else:
             result, y, residual, solve_s = self._discrete_step(
-                run, ctx, kin, q, h, exact[k], y0, recovering, passing, start, cuts, free,
-                (base, soft[k + 2], exact[k + 2]), exact[k + 3] if self._of_prediction else None, solve_s)
+                run, ctx, kin, q, h, exact[k], y0, recovering, passing, start, cuts, free, base_levels,
+                exact[-1] if self._of_prediction else None, solve_s)
         closed_form = self.qp is None and self.condition == "continuous"  # eq_qp_sol: never relaxed, y = y0 + μa
         if not closed_form:
-            run.relaxed += (result.status == RELAXED).long()
-        run.singular += (result.status == SINGULAR).long()
+            run.relaxed += result.status == RELAXED
+        run.singular += result.status == SINGULAR
         delta_phys = (y - y0) / ctx.dtau
         ctx.trace.log("h", h)
         mu = result.mu if result.mu.dim() == 1 else result.mu.sum(1)
@@ -303,7 +307,7 @@ class CBFFM(SamplerCallback):
             ctx.trace.log("cbf_cuts", run.cuts)
         if residual is not None:
             ctx.trace.log("cbf_residual", residual)
-            run.unmet += (residual > 0).long()
+            run.unmet += residual > 0
         if self.recovery == "finite_time":
             ctx.trace.log("cbf_recovering", recovering)
         ctx.trace.log("cbf_passing", passing)
@@ -396,15 +400,16 @@ class CBFFM(SamplerCallback):
         converge slowly on the soft-min near h = 0.
         """
         target = (1.0 - self.alpha * ctx.dtau) * h
-        if self.recovery == "finite_time":
+        ahead = None  # a recovering chunk's prediction P(y) = shift + scale·y (Smoothing(of="prediction"))
+        held_ahead = base_ahead is not None and bool(recovering.any())
+        if self.recovery == "finite_time" and not (held_ahead and bool(recovering.all())):
             climb = torch.maximum((1.0 - self.alpha * ctx.dtau) * exact,
                                   exact + (self.margin - exact) / (ctx.num_steps - ctx.step))
             target = torch.where(recovering, climb, target)
-        ahead = None  # a recovering chunk's prediction P(y) = shift + scale·y (Smoothing(of="prediction"))
-        if base_ahead is not None and bool(recovering.any()):
-            scale = torch.where(recovering, (1.0 - ctx.tau) / ctx.dtau, 1.0)
-            ahead = ((1.0 - scale)[:, None, None] * q, scale)
-            target = torch.where(recovering, torch.full_like(target, self.margin), target)
+        if held_ahead:
+            scale = torch.where(recovering, (1.0 - ctx.tau) / ctx.dtau, 1.0)[:, None, None]
+            ahead = ((1.0 - scale) * q, scale)
+            target = torch.where(recovering, self.margin, target)
         target = torch.where(passing, -math.inf, target)
         if start is not None:
             # A from-state box keeps the chunk near the robot: the level that holding the state
@@ -418,7 +423,7 @@ class CBFFM(SamplerCallback):
         y, soft_y, exact_y = base_levels
         if ahead is not None:
             exact_y = torch.where(recovering, base_ahead, exact_y)
-        view = (lambda c: c) if ahead is None else (lambda c: ahead[0] + ahead[1][:, None, None] * c)
+        view = (lambda c: c) if ahead is None else (lambda c: torch.addcmul(ahead[0], ahead[1], c))
         level_y, result, at_y, aims = torch.where(recovering, exact_y, soft_y), None, None, None
         for _ in range(self.sqp_iters):
             unmet = level_y < target
@@ -427,12 +432,12 @@ class CBFFM(SamplerCallback):
             if at_y is None:  # the Jacobian only once a cut is needed
                 at_y = self._timed_waypoints(run, view(y), kin)
             if aims is None and bool(recovering.any()):  # the target in each barrier's distance form (B, m)
-                aims = torch.stack([bar.distance(lifted)[0] for bar in self.barriers], -1)
+                aims = self._aims(run, lifted)
             # Keep every linearisation, so a soft-min that switches waypoints between iterates keeps the
             # earlier ones satisfied.
             a, b = self._cut_row(at_y, view(y), lifted, aims, recovering)
             if ahead is not None:  # aᵀP(y') ≥ b in y': (scale·a)ᵀy' ≥ b − aᵀshift
-                a, b = a * ahead[1][:, None, None], b - (a * ahead[0]).flatten(1).sum(1)
+                a, b = a * ahead[1], b - (a * ahead[0]).flatten(1).sum(1)
             if bool(passing.any()):  # the row 0 ≥ −1 (always met) for the samples passing through
                 a, b = a * (~passing)[:, None, None], torch.where(passing, -1.0, b)
             t0 = time.perf_counter()
@@ -455,6 +460,12 @@ class CBFFM(SamplerCallback):
         if ctx.step == ctx.num_steps - 1:
             y = self._brake_final(run, y, ctx.robot_state, kin, exact_y)
         return result, y, torch.relu(target - level_y), solve_s
+
+    def _aims(self, run: _Run, lifted: torch.Tensor) -> torch.Tensor:
+        """``lifted`` in each barrier's distance form (B, m); a run's constant target (the margin) once."""
+        if run.aims is None or not torch.equal(run.aims[0], lifted):
+            run.aims = lifted, torch.stack([bar.distance(lifted)[0] for bar in self.barriers], -1)
+        return run.aims[1]
 
     def _cut_row(self, at_y: tuple[torch.Tensor, torch.Tensor], y: torch.Tensor, lifted: torch.Tensor,
                  aims: torch.Tensor | None, recovering: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -622,6 +633,7 @@ class _Run:
     braked: torch.Tensor = None
     unmet: torch.Tensor = None
     h_hold: torch.Tensor | None = None  # h of the chunk that holds the robot state
+    aims: tuple[torch.Tensor, torch.Tensor] | None = None  # the last cut target and its distance forms
     exact_last: torch.Tensor | None = None  # exact min over waypoints and barriers of the returned chunk
     recovering: torch.Tensor = None  # (B,) chunks held to the exact-minimum climb (discrete condition)
     active_steps: int = 0

@@ -373,7 +373,7 @@ class CutRows:
                  centre: np.ndarray | None = None) -> None:
         self.qp, self.y0, self.dtau, self.start, self.warm = qp, y0, float(dtau), start, warm_start
         self.centre = centre
-        self.pinned = sorted({i % y0.shape[1] for i in pinned})
+        self.pinned = np.array(sorted({i % y0.shape[1] for i in pinned}), dtype=np.intp)
         self.a: list[torch.Tensor] = []  # rows as given (B, H, n) and their bounds (B,)
         self.b: list[torch.Tensor] = []
         self._y_free: np.ndarray | None = None  # the box-free solve's state, set up on first use
@@ -385,12 +385,15 @@ class CutRows:
         weight = qp.smoothing / self.dtau**2 if qp.smooth_prediction else qp.smoothing
         self._factor = _tridiagonal(y.shape[1], qp.dt, self.dtau, weight, qp.smooth_first)
         chunk_smoothing = qp.smoothing > 0 and not qp.smooth_correction
-        self._held = _pin_reach(*(x.tobytes() for x in self._factor), tuple(self.pinned)) if self.pinned else None
+        pins = tuple(self.pinned.tolist())
+        self._held = _pin_reach(*(x.tobytes() for x in self._factor), pins) if pins else None
         u = y if self.centre is None else y - self.centre  # smoothed about the centre o: y = o + u
         self._y_free = self._kinv(u) / self.dtau**2 if chunk_smoothing else u
-        if self._held is not None and chunk_smoothing:  # + W G⁻¹ u_P: the free waypoints' pull to the pins
-            self._y_free += np.einsum("hp,bpn->bhn", self._held, u[:, self.pinned])
-            self._y_free[:, self.pinned] = u[:, self.pinned]
+        if self._held is not None:
+            self._y0_pinned = y[:, self.pinned]
+            if chunk_smoothing:  # + W G⁻¹ u_P: the free waypoints' pull to the pins
+                self._y_free += self._held @ u[:, self.pinned]
+                self._y_free[:, self.pinned] = u[:, self.pinned]
         if self.centre is not None:
             self._y_free += self.centre
         self._tol = qp.tol * (1.0 + _linear_term_max(u, qp, self.dtau))
@@ -418,7 +421,7 @@ class CutRows:
         """K⁻¹x, or K_P⁻¹x with pinned waypoints (zero there): O(H) banded solves either way."""
         u = _kinv(self._factor, x)
         if self._held is not None:
-            u = u - np.einsum("hp,bpn->bhn", self._held, u[:, self.pinned])
+            u = u - self._held @ u[:, self.pinned]
             u[:, self.pinned] = 0.0
         return u
 
@@ -432,8 +435,8 @@ class CutRows:
             self._setup()
         m = len(self.a) - 1
         a_np, b_np = _np(a), _np(b).reshape(-1)
-        if self.pinned:  # the row on the pinned waypoints is a constant: moved into the bound
-            b_np = b_np - np.einsum("bpn,bpn->b", a_np[:, self.pinned], _np(self.y0)[:, self.pinned])
+        if len(self.pinned):  # the row on the pinned waypoints is a constant: moved into the bound
+            b_np = b_np - (a_np[:, self.pinned] * self._y0_pinned).sum((1, 2))
             a_np = a_np.copy()  # _np may share the caller's memory
             a_np[:, self.pinned] = 0.0
         B = a_np.shape[0]
