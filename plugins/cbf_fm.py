@@ -58,7 +58,9 @@ class CBFFM(SamplerCallback):
     ``recovery="finite_time"`` instead demands a linear climb to ``margin`` within the remaining
     steps (continuous: rate (margin − h)/(1 − τ) on h; discrete: target m_k + (margin − m_k)/K_left
     on the exact minimum m over waypoints, from the first unsafe step on, the discrete step's rule
-    for every waypoint), reported per step as ``cbf_recovering``.
+    for every waypoint; with ``Smoothing(of="prediction")`` the flow's prediction of the final chunk
+    after the step is held at ``margin`` instead, its linearisation in the barriers' distance form),
+    reported per step as ``cbf_recovering``.
 
     A chunk that is inside the barrier while the flow is carrying it out — the flow's own
     prediction of the final chunk, z + (1 − τ)v (in the box), is safe — is left to the flow
