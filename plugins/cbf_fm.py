@@ -134,17 +134,23 @@ class CBFFM(SamplerCallback):
         # ``ctx.scratch`` (:class:`_Run`), so one instance may serve interleaved samplers.
         self.qp = None
         self._cut_qp = ChunkQP(relax_weight=relax_weight)
+        terms_qp = None
         if self.smoothing is not None or self.box is not None:
-            self.qp = ChunkQP(
+            terms_qp = dict(
                 dt=(self.smoothing or self.box).dt,
                 smoothing=self.smoothing.weight if self.smoothing else 0.0,
-                vmin=None if self.box is None else self.box.vmin,
-                vmax=None if self.box is None else self.box.vmax,
                 relax_weight=relax_weight,
                 smooth_correction=self.smoothing is not None and self.smoothing.of == "correction",
                 anchor_correction=self.smoothing is not None and self.smoothing.anchor,
                 smooth_prediction=self._of_prediction,
             )
+            self.qp = ChunkQP(**terms_qp, vmin=None if self.box is None else self.box.vmin,
+                              vmax=None if self.box is None else self.box.vmax)
+        # The box bounds the returned chunk only (the last step's iterate, the paper's z(τ = 1)): the steps
+        # before it solve the same QP without the box (see VelocityBox); None: no smoothing (closed form, cut QP).
+        self._qp_unboxed = self.qp
+        if self.box is not None:
+            self._qp_unboxed = ChunkQP(**terms_qp) if self.smoothing is not None else None
         self._scratch_key = f"CBFFM@{id(self):x}"
 
     # -- barrier evaluation -------------------------------------------------------------
@@ -249,9 +255,13 @@ class CBFFM(SamplerCallback):
         q = space.to_physical(ctx.z).to(torch.float64)
         t0 = time.perf_counter()
         run.kin_s, run.cuts = 0.0, 0
+        boxed = self.box is not None and ctx.step == ctx.num_steps - 1
+        if boxed and run.qp is not self.qp:
+            run.warm = None  # the box path's active sets are not the box-free solve's
+        run.qp, run.boxed = (self.qp, True) if boxed else (self._qp_unboxed, False)
         dq = space.velocity_to_physical(ctx.v).to(torch.float64)
         y0 = q + dq * ctx.dtau
-        start = ctx.robot_state.to(torch.float64) if self.box is not None and self.box.from_state else None
+        start = ctx.robot_state.to(torch.float64) if boxed and self.box.from_state else None
         # Smoothing(of="prediction"): y is smoothed about (1 − Δτ/(1 − τ)) z (ChunkQP.rows)
         centre = q * (1.0 - ctx.dtau / (1.0 - ctx.tau)) if self._of_prediction else None
         if self.condition == "continuous":
@@ -292,7 +302,7 @@ class CBFFM(SamplerCallback):
             result, y, residual, solve_s = self._discrete_step(
                 run, ctx, kin, q, h, exact[k], y0, recovering, passing, start, cuts, free, base_levels,
                 exact[-1] if self._of_prediction else None, solve_s)
-        closed_form = self.qp is None and self.condition == "continuous"  # eq_qp_sol: never relaxed, y = y0 + μa
+        closed_form = run.qp is None and self.condition == "continuous"  # eq_qp_sol: never relaxed, y = y0 + μa
         if not closed_form:
             run.relaxed += result.status == RELAXED
         run.singular += result.status == SINGULAR
@@ -341,10 +351,10 @@ class CBFFM(SamplerCallback):
         """
         inside = h < 0
         x1, h_x1 = (q + (1.0 - ctx.tau) * dq, None) if x1 is None else x1
-        if self.box is not None:
+        if run.boxed:
             outside_box = inside & ~self._in_box(run, x1, start)
             if bool(outside_box.any()):
-                boxed = self.qp.solve(x1, torch.zeros_like(x1), torch.full_like(h, -1.0), ctx.dtau, start=start).y
+                boxed = run.qp.solve(x1, torch.zeros_like(x1), torch.full_like(h, -1.0), ctx.dtau, start=start).y
                 x1, h_x1 = torch.where(outside_box[:, None, None], boxed, x1), None
         return inside & ((self._timed_h(run, x1, kin) if h_x1 is None else h_x1) >= self.margin)
 
@@ -364,7 +374,7 @@ class CBFFM(SamplerCallback):
         y0 itself unless a box or the paper's chunk smoothing moves it (then also its result)."""
         t0 = time.perf_counter()
         # Rows only grow within the step: the QP keeps each row's share of the solve (CutRows).
-        cuts = (self.qp or self._cut_qp).rows(y0, dtau, start=start, warm_start=run.warm, pinned=self.pinned,
+        cuts = (run.qp or self._cut_qp).rows(y0, dtau, start=start, warm_start=run.warm, pinned=self.pinned,
                                               centre=centre)
         free = None
         if (self.smoothing is None or self.smoothing.of == "correction") and bool(self._in_box(run, y0, start).all()):
@@ -444,7 +454,7 @@ class CBFFM(SamplerCallback):
                 a, b = a * (~passing)[:, None, None], torch.where(passing, -1.0, b)
             t0 = time.perf_counter()
             cuts.add(a, b)
-            if self.qp is None and len(cuts) == 1 and not self.pinned:
+            if run.qp is None and len(cuts) == 1 and not self.pinned:
                 result = project_halfspace(y0, a, b)  # one row, no terms: the closed form eq_qp_sol
             else:
                 result = cuts.solve()
@@ -546,7 +556,7 @@ class CBFFM(SamplerCallback):
 
     def _in_box(self, run: _Run, y: torch.Tensor, start: torch.Tensor | None) -> torch.Tensor:
         """Per chunk (B,): whether its finite-difference velocities (from the state when anchored) are in the box."""
-        if self.box is None:
+        if not run.boxed:
             return torch.ones(y.shape[0], dtype=torch.bool, device=y.device)
         lo, hi = (b.to(y) for b in run.box_steps)
         steps = torch.diff(y if start is None else torch.cat([start[:, None], y], 1), dim=1)
@@ -571,10 +581,10 @@ class CBFFM(SamplerCallback):
     def _solve(self, run, y0, a, b, dtau, start, centre):
         """One barrier row: closed form (``eq_qp_sol``) or the QP; several rows: the QP."""
         t0 = time.perf_counter()
-        if self.qp is None and a.dim() == 3:
+        if run.qp is None and a.dim() == 3:
             result = project_halfspace(y0, a, b)
         else:
-            qp = self.qp or self._cut_qp
+            qp = run.qp or self._cut_qp
             result = qp.solve(y0, a, b, dtau, start=start, warm_start=run.warm, centre=centre)
             run.warm = result.warm_start()
         return result, time.perf_counter() - t0
@@ -640,6 +650,8 @@ class _Run:
     recovering: torch.Tensor = None  # (B,) chunks held to the exact-minimum climb (discrete condition)
     active_steps: int = 0
     warm: tuple | None = None  # the QP's last active set
+    qp: ChunkQP | None = None  # this step's QP: with the box at the last step, without it before
+    boxed: bool = False  # whether this step bounds the iterate by the box
     kin_s: float = 0.0  # this step's time in barrier evaluations
     cuts: int = 0  # this step's cutting planes (discrete condition)
 

@@ -61,6 +61,12 @@ class VelocityBox:
     With ``from_state=True`` the first waypoint's velocity from the robot's current joint
     state (``robot_state`` passed to ``Sampler.sample``) is bounded too, so a chunk cannot
     start with a jump; the box can then be incompatible with the barrier (see CBFFM).
+
+    CBF-FM applies the box at the last denoising step, whose iterate is the chunk it returns (the
+    paper's aim: the velocities of z(τ = 1)); the steps before it use the same QP without the box.
+    The iterates before are mostly noise, not motions: boxing them clipped the noise toward the
+    robot state, and the flow, denoising from there, returned chunks that held the state (SO-101,
+    from-state 250°/s: the arm never left its home pose).
     """
 
     vmin: float | Sequence[float]

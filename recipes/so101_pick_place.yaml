@@ -41,14 +41,15 @@ safety:
     # detour shifted whole chunks, first waypoint included (first tool steps of 36-289 mm on risky chunks)
     # weight measured in closed loop (CBF-FM, seeds 1000-1049, shipped checkpoint; unfiltered 39/50 success):
     # 30: 48/50 safe, 39/50 success; 300: 49/50, 38/50; 1000: 49/50, 39/50; 3000: 50/50, 38/50
-    # optional from-state speed limit (tested in tests/plugins/test_recipe_safety.py); measured in closed loop
-    # it costs success (the arm reaches the object late and the policy closes on time, not on contact):
+    # optional from-state speed limit (tested in tests/plugins/test_recipe_safety.py). It bounds the returned chunk
+    # (CBF-FM's last step; boxing the noisy iterates before it held the arm at home: 2 % success). Closed loop,
+    # CBF-FM, seeds 1000-1149, --batch 10: 99.3 % safe / 76.0 % success vs 100 / 78.7 without; tool tracking p95
+    # 12.3 vs 12.4 mm: it does not cut the tracking error (the lag is not from leads above 250 °/s), so it stays off.
     # arm: the expert data's largest lead of a commanded waypoint over the measured state is 236 °/s (the servos
     # track it within 1.3°); the gripper moves no frame and closes *past* a held cube (measured gripper ≠ command),
     # so a from-state limit on it opens a grasp: it gets the full range per step
     #   - {type: velocity_box, vmin: [-250, -250, -250, -250, -250, -3000], vmax: [250, 250, 250, 250, 250, 3000], dt: 0.0333333, from_state: true}
-  # Measured (README, Table III): CBF-FM with the correction smoothing keeps the unfiltered success; adding
-  # the from-state box above costs most of it.
+  # Measured: README, Table III.
 policy:
   type: native          # or pi0 / pi05 / smolvla (+ pretrained_path, tokenizer_path)
   chunk_size: 10

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from barrierflow.config import load_recipe
-from barrierflow.flow import Sampler
+from barrierflow.flow import Sampler, SamplerCallback, StepContext
 from barrierflow.plugins import CBFFM
 from barrierflow.sim.robots import get_robot
 
@@ -176,3 +176,51 @@ def test_so101_recipe_corrections_ramp_up_from_the_robot_state():
         free, safe = tool_steps(target), tool_steps(chunk[0])
         assert safe[0] <= 2.5 * free.max(), (safe[0], free.max())
         assert safe.max() <= 2.5 * free.max(), (safe.max(), free.max())
+
+
+class _Iterates(SamplerCallback):
+    """Records the sampler's iterates z_τ (physical units: no action space)."""
+
+    def __init__(self) -> None:
+        self.z: list[torch.Tensor] = []
+
+    def on_velocity(self, ctx: StepContext) -> None:
+        self.z.append(ctx.z.clone())
+
+
+def test_so101_box_bounds_the_returned_chunk_not_the_noisy_iterates():
+    """The recipe's safety with its optional from-state box, a flow whose chunk depends on the iterate (the exact
+    flow of Gaussian data N(m, s²) from N(m, σ²) noise: E[x | z_τ] = m + τs²(z_τ − τm − (1 − τ)m)/(τ²s² + (1 − τ)²σ²)),
+    a slow chunk m far from the zone and inside the box: CBF-FM returns exactly the unfiltered chunk, although every
+    iterate before the last step breaks the box (noise, not motion). Boxing those iterates clipped the noise
+    toward the state and changed the chunk (in closed loop: chunks that held the arm at its home pose)."""
+    recipe = load_recipe("so101_pick_place")
+    robot = get_robot("so101")
+    kin = robot.kinematics()
+    terms = [*recipe.safety.terms, SO101_BOX]
+    safety = dataclasses.replace(recipe.safety, terms=terms).build(kin)
+    H, s, sigma = recipe.policy.chunk_size, 1.0, 20.0
+    state = torch.tensor([90.0, -60.0, 40.0, 60.0, 0.0, 30.0], dtype=torch.float64)  # pan 90°: away from the zone
+    m = state + torch.arange(1, H + 1, dtype=torch.float64)[:, None] * torch.tensor([1.0, 1.0, -1.0, 1.0, 2.0, 0.0])
+
+    def gaussian_flow(z, tau, c):
+        t = tau.view(-1, 1, 1).to(z)
+        posterior = m + t * s**2 * (z - m) / (t**2 * s**2 + (1 - t) ** 2 * sigma**2)
+        return (posterior - z) / (1 - t)
+
+    gen = torch.Generator().manual_seed(3)
+    z0 = m + sigma * torch.randn(4, H, 6, generator=gen, dtype=torch.float64)
+    seen = _Iterates()
+    plain, _ = Sampler(gaussian_flow, recipe.policy.num_steps, callbacks=[seen]).sample(z0=z0)
+    filtered, trace = Sampler(gaussian_flow, recipe.policy.num_steps, callbacks=[safety]).sample(
+        z0=z0, robot_state=state.expand(4, 6).clone())
+    step = torch.tensor(SO101_BOX["vmax"], dtype=torch.float64) * SO101_BOX["dt"]
+
+    def in_box(c):
+        return (torch.diff(torch.cat([state.expand(c.shape[0], 1, 6), c], 1), dim=1).abs() <= step + 1e-9).all()
+
+    assert in_box(plain)  # the unfiltered chunk is a slow motion inside the box ...
+    assert all(not in_box(z[i:i + 1]) for z in seen.z[1:] for i in range(4))  # ... its noisy iterates are not
+    assert float(CBFFM.chunk_h(safety, plain, kin).min()) > 0.05  # far outside the (inflated) zone
+    assert torch.allclose(filtered, plain, atol=1e-9, rtol=0)
+    assert bool(trace.summary["cbf_certified"].all())
