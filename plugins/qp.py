@@ -208,7 +208,7 @@ class ChunkQP:
             w_free = sol_free[:, :, 0].reshape(B, n, H)
             up, down = w_free > hi_tol, w_free < lo_tol
             bar = ((e_rows @ sol_free[:, :, :1])[:, :, 0] < b_w - bar_tol) & nonsingular
-            first = 2
+            first = min(2, self.max_iter)  # the loop still runs once with max_iter=1
         moving = np.ones(B, dtype=bool)
         handoff = None
         for iteration in range(first, self.max_iter + 1):

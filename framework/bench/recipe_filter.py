@@ -23,12 +23,14 @@ def _waypoint_h(cb: Any, q: torch.Tensor, kin: Any) -> torch.Tensor:
     return cb.waypoint_h(q[:, None], kin)[:, 0].amin(-1)
 
 
-def make_chunks(recipe_name: str, count: int, seed: int = 0) -> tuple[Any, Any, list[dict[str, torch.Tensor]]]:
-    """The recipe's CBF-FM, its kinematics and ``count`` risky plus ``count`` calm (state, target chunk) pairs."""
+def make_chunks(recipe_name: str, count: int, seed: int = 0,
+                overrides: list[str] | None = None) -> tuple[Any, Any, list[dict[str, torch.Tensor]]]:
+    """The recipe's CBF-FM (with ``key=value`` ``overrides``), its kinematics and ``count`` risky plus ``count``
+    calm (state, target chunk) pairs."""
     from barrierflow.config import load_recipe
     from barrierflow.sim.robots import get_robot
 
-    recipe = load_recipe(recipe_name)
+    recipe = load_recipe(recipe_name, overrides)
     robot = get_robot(recipe.env.robot)
     kin = robot.kinematics()
     cb = recipe.safety.build(kin)
@@ -58,11 +60,13 @@ def make_chunks(recipe_name: str, count: int, seed: int = 0) -> tuple[Any, Any, 
     return cb, kin, chunks
 
 
-def run_recipe(recipe_name: str, count: int, steps: int, device: str) -> list[dict[str, Any]]:
-    """Rows (one per chunk kind) of added ms per chunk (p50, p99), breakdown, cuts and safety."""
+def run_recipe(recipe_name: str, count: int, steps: int, device: str,
+               overrides: list[str] | None = None) -> list[dict[str, Any]]:
+    """Rows (one per chunk kind) of added ms per chunk (p50, p99), breakdown, cuts and safety; ``overrides``
+    (``key=value``, as ``--set``) change the recipe first, e.g. its ``safety.terms``."""
     from barrierflow.flow import Sampler
 
-    cb, kin, chunks = make_chunks(recipe_name, count)
+    cb, kin, chunks = make_chunks(recipe_name, count, overrides=overrides)
     dev = torch.device(device)
     per_kind: dict[str, dict[str, list[float]]] = {}
     for i, c in enumerate(chunks):
@@ -79,13 +83,14 @@ def run_recipe(recipe_name: str, count: int, steps: int, device: str) -> list[di
         t1 = time.perf_counter()
         z, trace = Sampler(flow, steps, callbacks=[cb]).sample(z0=z0.clone(), robot_state=state)
         t2 = time.perf_counter()
-        stat = per_kind.setdefault(c["kind"], {k: [] for k in ("none", "cbf", "kin", "qp", "cbf_total", "cuts",
-                                                                "safe", "unmet", "certified")})
+        stat = per_kind.setdefault(c["kind"], {k: [] for k in ("none", "cbf", "kin", "qp", "qp_step", "cbf_total",
+                                                                "cuts", "safe", "unmet", "certified")})
         stat["none"].append((t1 - t0) * 1e3)
         stat["cbf"].append((t2 - t1) * 1e3)
         active = [r for r in trace.steps if "cbf_ms" in r]
         stat["kin"].append(sum(r["kin_ms"] for r in active))
         stat["qp"].append(sum(r["solve_ms"] for r in active))
+        stat["qp_step"].extend(r["solve_ms"] for r in active)
         stat["cbf_total"].append(sum(r["cbf_ms"] for r in active))
         stat["cuts"].extend(int(r.get("cbf_cuts", 0)) for r in active)
         stat["safe"].append(float(cb.waypoint_h(z.cpu().double(), kin).amin() >= 0))
@@ -108,6 +113,7 @@ def run_recipe(recipe_name: str, count: int, steps: int, device: str) -> list[di
                                                     - statistics.mean(st["qp"]), 3),
                 "outside_on_velocity": round(statistics.mean(st["cbf"]) - statistics.mean(st["cbf_total"]) - base, 3),
             },
+            "qp_ms_per_active_step": round(statistics.mean(st["qp_step"]), 4) if st["qp_step"] else None,
             "cuts_per_active_step": {str(k): cuts.count(k) for k in sorted(set(cuts))},
             "unmet_steps": sum(st["unmet"]),
             "safe_fraction": round(statistics.mean(st["safe"]), 3),

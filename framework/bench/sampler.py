@@ -36,6 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--recipes", nargs="*", default=["so101_pick_place", "qarm_table_cleanup"],
                         help="recipes whose real kinematics and safety get rows of their own (none: skip)")
     parser.add_argument("--recipe-chunks", type=int, default=12, help="risky and calm chunks per recipe")
+    parser.add_argument("--recipe-set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override in the recipes' rows, as fit/eval --set (e.g. safety.terms=[...] adds a box)")
 
 
 def make_net(name: str) -> torch.nn.Module:
@@ -137,7 +139,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 rows.append(row)
     from barrierflow.bench.recipe_filter import run_recipe
 
-    recipe_rows = [row for name in args.recipes for row in run_recipe(name, args.recipe_chunks, STEPS, str(device))]
+    recipe_rows = [row for name in args.recipes
+                   for row in run_recipe(name, args.recipe_chunks, STEPS, str(device), args.recipe_set)]
     return {
         "rows": rows,
         "recipe_rows": recipe_rows,

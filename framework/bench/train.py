@@ -36,8 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--fit-steps", type=int, default=300, help="with --frames: optimizer steps per fit")
     parser.add_argument(
-        "--modes", nargs="+", default=["stream"], choices=["stream", "cache"],
-        help="with --frames: data paths, train.cache false (stream) / true (cache)",
+        "--modes", nargs="+", default=["stream"], choices=["stream", "stream_sync", "cache"],
+        help="with --frames: data paths, train.cache false (stream; stream_sync: without train.prefetch's thread) / "
+             "true (cache)",
     )
     parser.add_argument("--workers", type=int, default=0, help="with --frames: train.num_workers")
     parser.add_argument(
@@ -146,7 +147,8 @@ def run_fit(args: argparse.Namespace) -> dict:
                 print(f"fit {args.recipe} on {frames} frames ({mode}) ...", file=sys.stderr, flush=True)
                 row = {"frames": frames, "data": mode, "workers": args.workers, "dataset_mib": size / 2**20,
                        "stream_cache_mb": args.stream_cache_mb}
-                rows.append({**row, **_probe_fit(args, root, Path(tmp) / f"run_{frames}_{mode}", mode == "cache")})
+                rows.append({**row, **_probe_fit(args, root, Path(tmp) / f"run_{frames}_{mode}", mode == "cache",
+                                                 prefetch=mode != "stream_sync")})
     return {
         "device": "cuda" if torch.cuda.is_available() else "cpu",
         "recipe": args.recipe,
@@ -156,7 +158,7 @@ def run_fit(args: argparse.Namespace) -> dict:
     }
 
 
-def _probe_fit(args: argparse.Namespace, root: Path, out: Path, cache: bool) -> dict:
+def _probe_fit(args: argparse.Namespace, root: Path, out: Path, cache: bool, prefetch: bool = True) -> dict:
     """One ``fit`` in a child process (:mod:`barrierflow.bench.fit_probe`), its probe's report."""
     overrides = {
         "env.cameras": "[front,wrist]",
@@ -164,6 +166,7 @@ def _probe_fit(args: argparse.Namespace, root: Path, out: Path, cache: bool) -> 
         "train.steps": args.fit_steps,
         "train.batch_size": args.batch_size,
         "train.cache": str(cache).lower(),
+        "train.prefetch": str(prefetch).lower(),
         "train.num_workers": args.workers,
         "train.stream_cache_mb": args.stream_cache_mb,
         "train.checkpoint_every": 0,
@@ -193,11 +196,12 @@ def format_table(result: dict) -> str:
     if "fit" in result:
         lines = [
             f"fit {result['recipe']} on {result['device']}, batch {result['batch_size']}, {result['steps']} steps",
-            "  frames  data    workers  cache MB  dataset MiB  peak RSS MiB  peak PSS MiB  first step s  samples/s",
+            "  frames  data         workers  cache MB  dataset MiB  peak RSS MiB  peak PSS MiB  first step s"
+            "  samples/s",
         ]
         for r in result["fit"]:
             lines.append(
-                f"  {r['frames']:6d}  {r['data']:6}  {r['workers']:7d}  {r['stream_cache_mb']:8.0f}  "
+                f"  {r['frames']:6d}  {r['data']:11}  {r['workers']:7d}  {r['stream_cache_mb']:8.0f}  "
                 f"{r['dataset_mib']:11.0f}  {r['peak_rss_mib']:12.0f}  {r['peak_pss_mib']:12.0f}  "
                 f"{r['first_step_s']:12.1f}  {r['samples_per_s']:9.1f}"
             )

@@ -88,3 +88,17 @@ def test_bench_train_frames_fits_the_recipe_on_camera_data(tmp_path: Path, capsy
     assert (tmp_path / "so101_cameras_60" / "meta" / "info.json").is_file()
     assert main(["bench", "train", "--frames", "0"]) != 0
     assert "--frames=[0]: must be >= 1" in capsys.readouterr().err
+
+
+def test_bench_sampler_recipe_set_changes_the_recipes_filter(capsys: pytest.CaptureFixture[str]) -> None:
+    """`--recipe-set` reaches the recipe rows' filter: the QArm recipe with its documented from-state box."""
+    from barrierflow.bench.recipe_filter import make_chunks
+
+    box = "{type: velocity_box, vmin: [-7, -7, -7, -7, -30], vmax: [7, 7, 7, 7, 30], dt: 0.0333333, from_state: true}"
+    terms = f"safety.terms=[{{type: smoothing, weight: 30.0, dt: 0.0333333, anchor: false}}, {box}]"
+    cb, _, _ = make_chunks("qarm_table_cleanup", 1, overrides=[terms])
+    assert cb.box is not None and cb.box.from_state and cb.qp.vmax.tolist() == [7, 7, 7, 7, 30]
+    out = _json(capsys, ["bench", "sampler", "--json", "--nets", "tiny", "--batches", "1", "--repeats", "1",
+                         "--recipes", "qarm_table_cleanup", "--recipe-chunks", "1", "--recipe-set", terms])
+    assert {r["chunks"] for r in out["recipe_rows"]} == {"risky", "calm"}
+    assert all(r["qp_ms_per_active_step"] > 0 for r in out["recipe_rows"])
