@@ -25,6 +25,14 @@ def chunk_barrier(h: torch.Tensor, grad: torch.Tensor, kappa: float) -> tuple[to
     return h_chunk, out.view(B, H, -1)
 
 
+def chunk_barrier_by_barrier(h: torch.Tensor, grad: torch.Tensor, kappa: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`chunk_barrier` for values (B, m, H) and gradients (B, m, H, n) stacked barrier after barrier
+    (contiguous blocks: no per-waypoint interleaving copy); the same h(z) (B,) and ∂h/∂z (B, H, n)."""
+    scaled = -kappa * h.flatten(1)
+    weights = torch.softmax(scaled, dim=1).view(*h.shape, 1)
+    return -torch.logsumexp(scaled, dim=1) / kappa, (weights * grad).sum(1)
+
+
 def chunk_barrier_value(h: torch.Tensor, kappa: float) -> torch.Tensor:
-    """``eq_log_exp`` alone, for (B, H, m) values."""
+    """``eq_log_exp`` alone, for (B, H, m) values (or any layout: every entry of a sample counts)."""
     return -torch.logsumexp(-kappa * h.flatten(1), dim=1) / kappa

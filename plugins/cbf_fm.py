@@ -15,7 +15,7 @@ import torch
 from barrierflow.flow import SamplerCallback, StepContext
 from barrierflow.flow.trace import SampleTrace
 from barrierflow.kinematics import Kinematics
-from barrierflow.plugins.aggregate import chunk_barrier, chunk_barrier_value
+from barrierflow.plugins.aggregate import chunk_barrier, chunk_barrier_by_barrier, chunk_barrier_value
 from barrierflow.plugins.barriers.base import Barrier
 from barrierflow.plugins.qp import RELAXED, SINGULAR, ChunkQP, project_halfspace
 from barrierflow.plugins.terms import Smoothing, VelocityBox
@@ -195,8 +195,11 @@ class CBFFM(SamplerCallback):
         return out
 
     def _timed_waypoints(self, run: _Run, q: torch.Tensor, kin: Kinematics) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every barrier's values (B, m, H) and gradients (B, m, H, n), barrier after barrier (blocks, not the
+        per-waypoint interleaving of :meth:`waypoint_h_and_grad`, whose copies cost more than the values)."""
         t0 = time.perf_counter()
-        out = self.waypoint_h_and_grad(q, kin)
+        hs, gs = zip(*(bar.evaluate(q, kin) for bar in self.barriers), strict=True)
+        out = torch.stack(hs, 1), torch.stack(gs, 1)
         run.kin_s += time.perf_counter() - t0
         return out
 
@@ -204,10 +207,15 @@ class CBFFM(SamplerCallback):
         """The chunk barrier h(z) (``eq_log_exp``) and the exact minimum over waypoints and barriers (B,),
         from one evaluation of the waypoints."""
         t0 = time.perf_counter()
-        per_waypoint = self.waypoint_h(q, kin)
-        out = chunk_barrier_value(per_waypoint, self.kappa), per_waypoint.flatten(1).amin(1)
+        values = self._values(q, kin)
+        out = chunk_barrier_value(values, self.kappa), values.amin(1)
         run.kin_s += time.perf_counter() - t0
         return out
+
+    def _values(self, q: torch.Tensor, kin: Kinematics) -> torch.Tensor:
+        """Every barrier's values at every waypoint (B, m·H), barrier after barrier: what a soft-min or the
+        exact minimum over waypoints and barriers needs, without interleaving them per waypoint."""
+        return torch.cat([bar.value(q, kin) for bar in self.barriers], 1)
 
     def _certified_level(self, run: _Run, q: torch.Tensor, kin: Kinematics, recovering: torch.Tensor) -> torch.Tensor:
         """What a discrete step certifies (B,): the exact minimum m for ``recovering`` chunks, else h."""
@@ -486,7 +494,7 @@ class CBFFM(SamplerCallback):
         ``recovering`` chunks :meth:`_recovery_row` (``aims``: ``lifted`` in each barrier's distance form)."""
         if bool(recovering.all()):
             return self._recovery_row(*at_y, y, aims)
-        h_y, g_y = chunk_barrier(*at_y, self.kappa)
+        h_y, g_y = chunk_barrier_by_barrier(*at_y, self.kappa)
         a, b = g_y, lifted - h_y + (g_y * y).flatten(1).sum(1)
         if bool(recovering.any()):
             a_r, b_r = self._recovery_row(*at_y, y, aims)
@@ -503,15 +511,15 @@ class CBFFM(SamplerCallback):
         In h itself a squared-distance barrier's gradient 2(p − c) vanishes towards the obstacle's centre, where
         a plan through it lies at h ≈ −r² over a whole stretch: the soft-min spreads over that stretch, its
         gradient points mostly along the plan, and the cut asks steps of (t − h)/‖∇h‖ ≫ r: the waypoints
-        slide apart along the plan, which tears at the centre. The distance form's gradient has unit scale
-        there and points across the plan: the plan detours as a whole.
+        slide apart along the plan, which tears at the centre. The distance form's gradient keeps there the
+        scale ∇h has at the boundary (φ'(0) = 1, so κ keeps its meaning) and points across the plan: the plan
+        detours as a whole.
         """
-        phis, slopes = zip(*(bar.distance(hs[..., j]) for j, bar in enumerate(self.barriers)), strict=True)
-        g = (torch.stack(phis, -1) - aims[:, None]).flatten(1)
-        B, H, m, n = gs.shape
-        weights = torch.softmax(g * -self.kappa, dim=1) * torch.stack(slopes, -1).flatten(1)
-        a = torch.bmm(weights.view(B * H, 1, m), gs.view(B * H, m, n)).view(B, H, n)
-        return a, (a.flatten(1) * y.flatten(1)).sum(1) - g.amin(1)
+        phis, slopes = zip(*(bar.distance(hs[:, j]) for j, bar in enumerate(self.barriers)), strict=True)
+        g = torch.stack(phis, 1) - aims[:, :, None]  # (B, m, H), barrier after barrier as hs and gs
+        weights = torch.softmax(g.flatten(1) * -self.kappa, dim=1).view_as(g) * torch.stack(slopes, 1)
+        a = (weights[..., None] * gs).sum(1)
+        return a, (a.flatten(1) * y.flatten(1)).sum(1) - g.flatten(1).amin(1)
 
     def _exact_min(self, run: _Run, q: torch.Tensor, kin: Kinematics) -> torch.Tensor:
         """The exact minimum over waypoints and barriers (B,): what the executed chunk must keep ≥ 0."""
@@ -593,8 +601,8 @@ class CBFFM(SamplerCallback):
         run = self._run(ctx)
         kin = self._kin(ctx)
         q = ctx.action_space.to_physical(ctx.z).to(torch.float64)
-        per_waypoint = self.waypoint_h(q, kin)
-        h_end = chunk_barrier_value(per_waypoint, self.kappa)
+        values = self._values(q, kin)
+        h_end = chunk_barrier_value(values, self.kappa)
         self._settle(run, ctx, kin, None)
         tau_s = run.first_active * ctx.dtau
         start_level = run.h_start - run.decay * tau_s
@@ -604,7 +612,7 @@ class CBFFM(SamplerCallback):
                 "h_start": run.h_start,
                 "h_tau_s": run.h_tau_s if run.h_tau_s is not None else h_end,
                 "h_end": h_end,
-                "min_h_end": per_waypoint.flatten(1).amin(1),
+                "min_h_end": values.amin(1),
                 "decay_M": run.decay,
                 "theorem3_bound": start_level * math.exp(-self.alpha * (1.0 - tau_s)),
                 "discrete_bound": start_level * (1.0 - self.alpha * ctx.dtau) ** k_active

@@ -84,7 +84,8 @@ class Barrier(ABC):
     def distance(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The barrier's distance form φ(h) of values ``h`` and its slope dφ/dh (both of h's shape).
 
-        φ is increasing with φ(0) = 0, so {h ≥ t} = {φ(h) ≥ φ(t)}, and its gradient φ'(h)∇h does not
-        vanish inside the obstacle (CBF-FM linearises it for chunks that must climb out). The default is
-        h itself, for barriers whose gradient has no such zero (a wall's is its unit normal)."""
+        φ is increasing with φ(0) = 0 and φ'(0) = 1, so {h ≥ t} = {φ(h) ≥ φ(t)} and φ ≈ h near the
+        boundary (a soft-min's κ keeps its meaning), and its gradient φ'(h)∇h does not vanish inside the
+        obstacle (CBF-FM linearises it for chunks that must climb out). The default is h itself, for
+        barriers whose gradient has no such zero (a wall's is its unit normal)."""
         return h, torch.ones_like(h)

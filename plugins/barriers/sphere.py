@@ -46,10 +46,11 @@ class SphereBarrier(Barrier):
         return sum_last(diff * diff) - self.radius**2
 
     def distance(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The signed distance ‖p − c‖ − r = √(h + r²) − r and its slope 1/(2‖p − c‖): the gradient
-        (p − c)/‖p − c‖ has unit norm where 2(p − c) vanishes, at the centre (there it is 0: singular)."""
+        """The signed distance in h's units at the surface, 2r(‖p − c‖ − r) = 2r(√(h + r²) − r), and its
+        slope r/‖p − c‖: the gradient 2r(p − c)/‖p − c‖ has norm 2r where 2(p − c) vanishes, towards the
+        centre (at the centre itself it is 0: singular)."""
         d = (h + self.radius**2).clamp_min(0.0).sqrt()
-        return d - self.radius, 0.5 / d.clamp_min(1e-12 * self.radius)
+        return 2.0 * self.radius * (d - self.radius), self.radius / d.clamp_min(1e-12 * self.radius)
 
     def _offset(self, p: torch.Tensor) -> torch.Tensor:
         c = per_waypoint(self.center, p, 1)

@@ -43,11 +43,12 @@ class SuperellipseBarrier(Barrier):
         return sum_last(d ** (self.order - 1) * d) - 1.0
 
     def distance(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """r(‖(p − c)/r‖_k − 1) = r((h + 1)^{1/k} − 1) for order k and its slope: the gradient has norm
-        between k^{-1/2 + 1/k} and 1 everywhere but the centre, where ∇h = k((p − c)/r)^{k−1}/r vanishes."""
+        """k(‖(p − c)/r‖_k − 1) = k((h + 1)^{1/k} − 1) for order k (h's units at the surface) and its slope:
+        the gradient has norm between k^{1/2 + 1/k}/r and k/r everywhere but the centre, where
+        ∇h = k((p − c)/r)^{k−1}/r vanishes."""
         s = (h + 1.0).clamp_min(0.0)
         root = s ** (1.0 / self.order)
-        return self.radius * (root - 1.0), (self.radius / self.order) * root / s.clamp_min(1e-300)
+        return self.order * (root - 1.0), root / s.clamp_min(1e-300)
 
     def _scaled(self, p: torch.Tensor) -> torch.Tensor:
         c = per_waypoint(self.center, p, 1)

@@ -116,30 +116,28 @@ def _cbf_fm_plan(recipe, plan: torch.Tensor, extra=()):
     return z, target, m, trace
 
 
-@pytest.mark.parametrize("smoothing", [False, True])
+@pytest.mark.parametrize("kappa", [None, 20.0])
 @pytest.mark.parametrize("offset", [0.3, 0.09, 0.05])
-def test_recipe_cbf_fm_detours_a_plan_through_the_circle_instead_of_tearing_it(smoothing, offset):
+def test_recipe_cbf_fm_detours_a_plan_through_the_circle_instead_of_tearing_it(offset, kappa):
     """A flow towards a straight plan through the circle, ``offset`` from its centre, pinned at both ends.
 
     In h = ‖p − c‖² − r² the waypoints of the crossing lie at h ≈ −r² with gradients 2(p − c) that vanish
     towards the centre and point along the plan: a cut linearised there pushed the crossing's waypoints
-    apart along the plan and tore it (0.05 from the centre: a jump of 0.74 with the smoothing; without it
-    at every offset). The recovering chunk's cuts linearise the distance form ‖p − c‖ − r, whose gradient
-    has unit norm and points across the plan: it bends around the circle as a whole, with or without the
-    chunk smoothing, and ends at the margin."""
-    import dataclasses
-
-    recipe = load_recipe("maze2d", ["policy.num_steps=16"])
+    apart along the plan and tore it (0.05 from the centre: a jump of 0.74). The recovering chunk's cuts
+    linearise the distance form 2r(‖p − c‖ − r), whose gradient has norm 2r and points across the plan:
+    with the recipe's chunk smoothing the plan bends around the circle as a whole, at the recipe's κ and at
+    the sharper κ = 20 of the recipe before (where the squared-distance cut tore it), and ends certified (at
+    the margin with the recipe's κ; κ = 20 spends the cut budget before)."""
+    recipe = load_recipe("maze2d", ["policy.num_steps=16", *([f"safety.kappa={kappa}"] if kappa else [])])
     assert recipe.safety.terms, "the maze recipe's CBF-FM smooths the chunk"
-    if not smoothing:
-        recipe = dataclasses.replace(recipe, safety=dataclasses.replace(recipe.safety, terms=[]))
     center, along = torch.tensor([4.5, 5.3], dtype=torch.float64), torch.tensor([1.0, 3.0], dtype=torch.float64)
     along = along / along.norm()
     across = torch.stack([-along[1], along[0]])
     ends = torch.stack([center - 3 * along, center + 3 * along]) + offset * across
     line = ends[0] + torch.linspace(0, 1, 384, dtype=torch.float64)[:, None] * (ends[1] - ends[0])
     z, _, m, trace = _cbf_fm_plan(recipe, line)
-    assert m["bs"][0] >= recipe.safety.margin - 1e-6 and bool(trace.summary["cbf_certified"].all())
+    assert m["bs"][0] >= (0.0 if kappa else recipe.safety.margin - 1e-6)
+    assert bool(trace.summary["cbf_certified"].all())
     jumps = torch.diff(z[0].double(), dim=0).norm(dim=1)
     assert not m["trap"] and float(jumps.max()) < 0.1, float(jumps.max())
 
