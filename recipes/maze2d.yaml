@@ -39,7 +39,7 @@ eval:
 safety:
   method: cbf_fm
   alpha: 5.0
-  kappa: 1.25           # 768 waypoint-barrier terms: a smoother soft-min needs far fewer cutting planes (5: 2.6x the cuts)
+  kappa: 1.25           # 768 waypoint-barrier terms: a smoother soft-min needs fewer cuts (5: 14.8 a plan, 2.5: 8.8, 1.25: 5.4)
   tau_s: 0.7            # the plan's route is formed by then; the chunk smoothing below bends it around
   condition: discrete
   recovery: finite_time
