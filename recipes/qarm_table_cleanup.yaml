@@ -34,10 +34,10 @@ safety:
   barriers:
     - {type: wall, normal: [-1.0, 0.0, 0.0], offset: -0.18, frame: tool}
   terms:               # eq_fm_cbf_const: smooth, speed-limited chunks the arm can track (units of the action)
-    - {type: smoothing, weight: 30.0, dt: 0.0333333, anchor: false}   # of the correction, not anchored: along the
-    # wall (a plane the policy presses on for long stretches) the anchored ramp over-corrects the chunk's end, which
-    # then stops 1.5-2.5 cm short of the wall and the arm stalls short of the can (CBF-FM, seeds 1000-1049: 44/50
-    # success anchored, 48/50 not; tracking error alike, max 65 vs 68 mm)
+    - {type: smoothing, weight: 30.0, dt: 0.0333333}   # of the correction, anchored at the robot state (the
+    # default): a detour ramps up from where the arm is instead of shifting the whole chunk. Closed loop, CBF-FM,
+    # seeds 1000-1199, --batch 10: anchored 196/200 success, unanchored 196/200, both 200/200 safe (the 44/50 vs
+    # 48/50 measured on seeds 1000-1049 was within what 50 episodes move)
     # optional from-state speed limit (tested in tests/plugins/test_recipe_safety.py); measured in closed loop
     # it costs success (the arm reaches the object late and the policy closes on time, not on contact):
     # arm: the expert data's largest lead over the measured state is 6.5 rad/s (tracked within 0.13 rad); the
