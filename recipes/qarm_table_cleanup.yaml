@@ -39,12 +39,12 @@ safety:
     # seeds 1000-1199, --batch 10: anchored 196/200 success, unanchored 196/200, both 200/200 safe (the 44/50 vs
     # 48/50 measured on seeds 1000-1049 was within what 50 episodes move)
     # optional from-state speed limit (tested in tests/plugins/test_recipe_safety.py); measured in closed loop
-    # it costs success (the arm reaches the object late and the policy closes on time, not on contact):
+    # (CBF-FM, seeds 1000-1099) it freezes the arm at the wall on the return swing: 100 % safe, 0 % success
+    # (README, "The from-state velocity box"), so it stays off:
     # arm: the expert data's largest lead over the measured state is 6.5 rad/s (tracked within 0.13 rad); the
     # gripper moves no frame and closes past a held can, so it gets the full range per step
     #   - {type: velocity_box, vmin: [-7.0, -7.0, -7.0, -7.0, -30.0], vmax: [7.0, 7.0, 7.0, 7.0, 30.0], dt: 0.0333333, from_state: true}
-  # Measured (README, Table III): CBF-FM with the correction smoothing keeps the unfiltered success; adding
-  # the from-state box above costs most of it.
+  # Measured: README, Table III.
 policy:
   type: native          # or pi0 / pi05 / smolvla (+ pretrained_path, tokenizer_path)
   chunk_size: 10
