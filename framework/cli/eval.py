@@ -176,6 +176,12 @@ def _print_table(name: str, rows: list[dict[str, Any]], seeds: list[int], out: P
         for scenario, s in r["by_scenario"].items():
             print(f"  {scenario:<11} {pct(s, 'safety'):>13} {pct(s, 'success'):>15} {s['safe_success']:>9.0%}  "
                   f"(n={s['episodes']})")
+    if len(rows) > 1:
+        first = rows[0]["mode"]
+        pairs = [f"{r['mode']} {p['only_this']} vs {p['only_other']} (p = {p['p_value']:.2f})"
+                 for r in rows[1:] for p in [r["paired_success"][first]]]
+        print(f"paired success against {first} on the same seeds (solved only by the mode vs only by {first}, "
+              f"sign test): " + "; ".join(pairs))
     print(f"results: {out / 'results.json'} (episodes: {out / 'episodes.jsonl'})\nplots: {out / 'eval.png'}, "
           f"{out / 'traces.png'}")
     if videos:

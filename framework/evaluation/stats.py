@@ -54,11 +54,46 @@ def _rates(episodes: list[EpisodeResult]) -> dict[str, Any]:
     }
 
 
+def sign_test(only_a: int, only_b: int) -> float:
+    """Exact two-sided sign test (McNemar's exact test) of two modes run on the same seeds: the p-value of
+    ``only_a`` vs ``only_b`` discordant episodes under "neither mode is better" (Binomial(n, 1/2))."""
+    for name, k in (("only_a", only_a), ("only_b", only_b)):
+        if isinstance(k, bool) or not isinstance(k, int) or k < 0:
+            raise ValueError(f"sign_test({name}={k!r}): expected a count >= 0")
+    n, k = only_a + only_b, min(only_a, only_b)
+    if n == 0:
+        return 1.0
+    return min(1.0, 2.0 * sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n)
+
+
+def paired_success(results: list[EpisodeResult]) -> dict[str, dict[str, dict[str, Any]]]:
+    """Per mode, against every other mode on the seeds both ran: the episodes only this mode solves, only the
+    other solves, and the sign test's p-value. Closed loops are chaotic: at 50 seeds a 95 % interval is ±10
+    points, while the same seeds pair the modes episode by episode."""
+    by_mode: dict[str, dict[int, bool]] = {}
+    for r in results:
+        by_mode.setdefault(r.mode, {})[r.seed] = r.success
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for mode, mine in by_mode.items():
+        out[mode] = {}
+        for other, theirs in by_mode.items():
+            if other == mode:
+                continue
+            seeds = mine.keys() & theirs.keys()
+            only_this = sum(mine[s] and not theirs[s] for s in seeds)
+            only_other = sum(theirs[s] and not mine[s] for s in seeds)
+            out[mode][other] = {"seeds": len(seeds), "only_this": only_this, "only_other": only_other,
+                                "p_value": sign_test(only_this, only_other)}
+    return out
+
+
 def summarize(results: list[EpisodeResult]) -> list[dict[str, Any]]:
     """One row per mode (in first-seen order): rates with Wilson 95 % intervals, mean min h,
     chunk latency p50/p95 (policy + filter), the filter's own time per chunk p50/p99, the
-    tracking error (tool frame in metres, joints in action units) and ``by_scenario`` rates."""
+    tracking error (tool frame in metres, joints in action units), ``by_scenario`` rates and
+    ``paired_success`` against every other mode (:func:`paired_success`)."""
     rows = []
+    paired = paired_success(results)
     for mode in dict.fromkeys(r.mode for r in results):
         eps = [r for r in results if r.mode == mode]
         chunk_ms = [t for e in eps for t in e.chunk_ms]
@@ -76,5 +111,6 @@ def summarize(results: list[EpisodeResult]) -> list[dict[str, Any]]:
         }
         scenarios = sorted({e.scenario for e in eps if e.scenario})
         row["by_scenario"] = {s: _rates([e for e in eps if e.scenario == s]) for s in scenarios}
+        row["paired_success"] = paired[mode]
         rows.append(row)
     return rows

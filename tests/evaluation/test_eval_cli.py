@@ -229,6 +229,34 @@ def test_wilson_interval_matches_scipy():
         wilson_interval(0, 0)
 
 
+def test_paired_success_counts_discordant_seeds_and_matches_scipy():
+    """paired_success pairs the modes seed by seed (a seed one mode lacks is left out) and its p-value is the exact
+    two-sided binomial test of the discordant episodes (scipy's binomtest, p = 1/2)."""
+    from scipy.stats import binomtest
+
+    from barrierflow.evaluation.rollout import EpisodeResult
+    from barrierflow.evaluation.stats import paired_success, sign_test, summarize
+
+    def episode(seed, mode, success):
+        return EpisodeResult(seed, mode, "delayed", success, 0.0, 1, 1, [0.0, 0.0], [0.0], 0.0, "")
+
+    rng = np.random.default_rng(0)
+    a, b = rng.random(60) < 0.8, rng.random(60) < 0.6
+    results = [episode(1000 + i, "none", bool(a[i])) for i in range(60)]
+    results += [episode(1000 + i, "cbf_fm", bool(b[i])) for i in range(59)]  # seed 1059 missing
+    paired = paired_success(results)
+    only_none = int((a[:59] & ~b[:59]).sum())
+    only_cbf = int((b[:59] & ~a[:59]).sum())
+    assert paired["none"]["cbf_fm"] == {"seeds": 59, "only_this": only_none, "only_other": only_cbf,
+                                        "p_value": pytest.approx(binomtest(only_none, only_none + only_cbf).pvalue)}
+    assert paired["cbf_fm"]["none"]["only_this"] == only_cbf
+    assert summarize(results)[1]["paired_success"] == paired["cbf_fm"]
+    for k, j in [(0, 0), (0, 1), (3, 9), (22, 11), (38, 32), (100, 0)]:
+        assert sign_test(k, j) == pytest.approx(1.0 if k + j == 0 else binomtest(k, k + j).pvalue, abs=1e-12)
+    with pytest.raises(ValueError, match="only_a"):
+        sign_test(-1, 2)
+
+
 def _recipe_copy(tmp_path: Path, name: str, checkpoint: Path | None) -> Path:
     """A project folder with ``recipes/<recipe>.yaml`` (optionally pointing eval.checkpoint)."""
     data = yaml.safe_load(recipe_path(name).read_text())
