@@ -433,10 +433,12 @@ class CBFFM(SamplerCallback):
         target = torch.where(passing, -math.inf, target)
         if start is not None:
             # A from-state box keeps the chunk near the robot: the level that holding the state
-            # keeps, h(hold), is always reachable, a higher one may not be.
+            # keeps, h(hold), is always reachable, a higher one may not be — in the level the step
+            # certifies: the soft-min, or for a recovering chunk the exact minimum (h(state) itself; the
+            # soft-min's h(state) − ln(H)/κ let a recovering chunk end with waypoints inside the barrier).
             if run.h_hold is None:
-                run.h_hold = self._timed_h(run, start[:, None].expand_as(y0), kin)
-            target = torch.minimum(target, run.h_hold)
+                run.h_hold = self._timed_levels(run, start[:, None].expand_as(y0), kin)
+            target = torch.minimum(target, torch.where(recovering, run.h_hold[1], run.h_hold[0]))
         # Cuts aim a hair above the target: for a concave h the linearisation over-estimates
         # h, and the small lift absorbs that once the iterates are close.
         lifted = target + 1e-7 * (1 + torch.where(passing, 0.0, target).abs())
@@ -652,7 +654,7 @@ class _Run:
     singular: torch.Tensor = None
     braked: torch.Tensor = None
     unmet: torch.Tensor = None
-    h_hold: torch.Tensor | None = None  # h of the chunk that holds the robot state
+    h_hold: tuple[torch.Tensor, torch.Tensor] | None = None  # soft-min and exact level of the chunk holding the state
     aims: tuple[torch.Tensor, torch.Tensor] | None = None  # the last cut target and its distance forms
     exact_last: torch.Tensor | None = None  # exact min over waypoints and barriers of the returned chunk
     recovering: torch.Tensor = None  # (B,) chunks held to the exact-minimum climb (discrete condition)

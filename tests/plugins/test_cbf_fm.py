@@ -207,3 +207,28 @@ def test_overflowing_kappa_and_sphere_are_refused_by_name():
         CBFFM(SphereBarrier([0.0, 0.0], 1.0), KIN, kappa=1e300)
     with pytest.raises(ValueError, match="SphereBarrier"):
         SphereBarrier([1e200, 0.0], 0.5)
+
+
+def test_recovering_chunk_under_a_from_state_box_is_certified_by_its_cuts():
+    """A robot 1 mm from a wall (h = 1 − x, closer than the soft-min's ln(H)/κ = 4.6 mm), noise and a flow that
+    push the chunk into the wall while it slides along it, a from-state box and finite-time recovery: the cuts
+    certify every waypoint themselves and the chunk slides — nothing is braked. With the box's cap on the
+    soft-min of the held state, h(state) − ln(H)/κ < 0, the cuts stopped with waypoints inside and the final
+    check braked the chunk towards holding (QArm with its box: frozen at the wall, 0/100 success)."""
+    H, n = 10, 2
+    state = torch.tensor([[0.999, 0.0]], dtype=torch.float64)
+    target = torch.stack([torch.full((H,), 1.02), torch.linspace(0.05, 0.5, H)], -1).to(torch.float64)
+
+    def into_the_wall(z, tau, c):
+        return (target - z) / (1 - tau.view(-1, 1, 1)).clamp_min(1e-3)
+
+    cb = CBFFM(WallBarrier([-1.0, 0.0], -1.0), KIN, alpha=4.0, kappa=500.0, tau_s=0.5, condition="discrete",
+               recovery="finite_time",
+               terms=[Smoothing(weight=1.0, dt=0.1), VelocityBox(-2.0, 2.0, dt=0.1, from_state=True)])
+    z0 = target + 0.05 * torch.randn(1, H, n, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    chunk, trace = Sampler(into_the_wall, 5, callbacks=[cb]).sample(z0=z0, robot_state=state)
+    assert float(cb.waypoint_h(chunk, KIN).min()) >= -1e-9  # every waypoint outside the wall
+    assert int(trace.summary["cbf_braked_steps"][0]) == 0
+    assert float(chunk[0, -1, 1]) > 0.4  # it slides along the wall as the flow asks (0.5)
+    steps = torch.diff(torch.cat([state[:, None], chunk], 1), dim=1)
+    assert (steps.abs() <= 0.2 + 1e-9).all()  # and stays in the box
