@@ -223,7 +223,8 @@ class CBFFM(SamplerCallback):
         return torch.where(recovering, exact, soft)
 
     def _level(self, per_waypoint: torch.Tensor, recovering: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """:meth:`_certified_level` (B,) and the exact minimum (B,) from per-waypoint values (B, H, m)."""
+        """:meth:`_certified_level` (B,) and the exact minimum (B,) from every barrier's values at every waypoint
+        (any layout with the batch first: (B, H, m), or (B, m, H) as :meth:`_timed_waypoints` returns them)."""
         exact = per_waypoint.flatten(1).amin(1)
         if bool(recovering.all()):
             return exact, exact
@@ -526,7 +527,7 @@ class CBFFM(SamplerCallback):
     def _exact_min(self, run: _Run, q: torch.Tensor, kin: Kinematics) -> torch.Tensor:
         """The exact minimum over waypoints and barriers (B,): what the executed chunk must keep ≥ 0."""
         t0 = time.perf_counter()
-        out = self.waypoint_h(q, kin).flatten(1).amin(1)
+        out = self._values(q, kin).amin(1)
         run.kin_s += time.perf_counter() - t0
         return out
 
