@@ -28,6 +28,7 @@ rows, so a cut costs one banded solve and an m × m dual instead of a re-solve o
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -385,7 +386,7 @@ class CutRows:
         weight = qp.smoothing / self.dtau**2 if qp.smooth_prediction else qp.smoothing
         self._factor = _tridiagonal(y.shape[1], qp.dt, self.dtau, weight, qp.smooth_first)
         chunk_smoothing = qp.smoothing > 0 and not qp.smooth_correction
-        pins = tuple(self.pinned.tolist())
+        pins = tuple(self.pinned.tolist()) if len(self.pinned) else ()
         self._held = _pin_reach(*(x.tobytes() for x in self._factor), pins) if pins else None
         u = y if self.centre is None else y - self.centre  # smoothed about the centre o: y = o + u
         self._y_free = self._kinv(u) / self.dtau**2 if chunk_smoothing else u
@@ -396,15 +397,24 @@ class CutRows:
                 self._y_free[:, self.pinned] = u[:, self.pinned]
         if self.centre is not None:
             self._y_free += self.centre
-        self._tol = qp.tol * (1.0 + _linear_term_max(u, qp, self.dtau))
+        B, H, n = y.shape
+        self._tol = qp.tol * (1.0 + float(np.abs(_linear_term(H, qp.dt, self.dtau, qp.smoothing, qp.smooth_correction,
+                                                                  qp.smooth_first) @ u).max()))
         # ‖Tᵀa‖ ≥ ‖a‖·min(1, dt)/2 (T's inverse is a difference matrix of norm ≤ 2/min(1, dt)): rows
         # above this norm cannot fail the singularity test, which is evaluated only below it.
         self._sure_norm2 = 4e-20 / min(1.0, qp.dt) ** 2
-        B, H, n = y.shape
         capacity = 8  # rows: doubled when a QP has more (ChunkQP.solve with many rows)
         self._units, self._k_units = np.empty((2, B, capacity, H, n))  # unit-norm rows, K⁻¹ of them
         self._S = np.empty((B, capacity, capacity))
         self._rows = np.empty((5, B, capacity))  # per row: bound, aᵀy_free, scale, norm (unit rows); singular
+        self._flat_views()
+
+    def _flat_views(self) -> None:
+        """The rows and y_free with each chunk flattened (views): their products are single matmuls."""
+        B, cap = self._S.shape[:2]
+        self._units_flat = self._units.reshape(B, cap, -1)
+        self._k_units_flat = self._k_units.reshape(B, cap, -1)
+        self._y_free_col = self._y_free.reshape(B, -1, 1)
 
     def _grow(self) -> None:
         """Twice the row storage, the rows so far copied over."""
@@ -413,6 +423,7 @@ class CutRows:
         S, rows = np.empty((self._S.shape[0], 2 * m, 2 * m)), np.empty((5, self._rows.shape[1], 2 * m))
         units[:, :m], k_units[:, :m], S[:, :m, :m], rows[:, :, :m] = self._units, self._k_units, self._S, self._rows
         self._units, self._k_units, self._S, self._rows = units, k_units, S, rows
+        self._flat_views()
 
     def __len__(self) -> int:
         return len(self.a)
@@ -429,9 +440,7 @@ class CutRows:
         """Add the row aᵀy ≥ b (``a`` (B, H, n), ``b`` (B,)); rows never change once added."""
         self.a.append(a)
         self.b.append(b)
-        if self.qp.vmin is not None:
-            return
-        if self._y_free is None:
+        if self._y_free is None:  # with a box too: the box-free solve is tried first (:meth:`_solve_boxed`)
             self._setup()
         m = len(self.a) - 1
         a_np, b_np = _np(a), _np(b).reshape(-1)
@@ -442,46 +451,129 @@ class CutRows:
         B = a_np.shape[0]
         if m == self._S.shape[1]:
             self._grow()
-        norm2 = np.einsum("bhn,bhn->b", a_np, a_np)
+        if B == 1:  # one chunk (batch 1, the real-time case): its row's scalars as Python floats
+            flat = a_np.reshape(-1)
+            norm2 = float(flat @ flat)
+            norm = math.sqrt(norm2)
+            scale = 1.0 / norm if norm > 0 else 1.0
+            unit = self._units[:, m]
+            np.multiply(a_np, scale, out=unit)
+            self._k_units[:, m] = self._kinv(unit)
+            cross = self._units_flat[0, : m + 1] @ self._k_units_flat[0, m]
+            self._S[0, m, : m + 1] = cross
+            self._S[0, : m + 1, m] = cross
+            singular = norm2 < self._sure_norm2 and bool(_t_norm2(a_np, self.qp.dt)[0] < 1e-20)
+            self._rows[:, 0, m] = (float(b_np[0]) * scale, float(self._units_flat[0, m] @ self._y_free_col[0, :, 0]),
+                                   scale, norm, float(singular))
+            return
+        flat = a_np.reshape(B, 1, -1)
+        norm2 = (flat @ flat.transpose(0, 2, 1))[:, 0, 0]
         norm = np.sqrt(norm2)
-        scale = np.where(norm > 0, 1.0 / np.where(norm > 0, norm, 1.0), 1.0)
+        scale = 1.0 / np.where(norm > 0, norm, 1.0)  # 1 for a zero row
         unit = self._units[:, m]
         np.multiply(a_np, scale[:, None, None], out=unit)
         k_unit = self._k_units[:, m]
         k_unit[...] = self._kinv(unit)
-        cross = np.einsum("bhn,brhn->br", k_unit, self._units[:, : m + 1])
-        self._S[:, m, : m + 1], self._S[:, : m + 1, m] = cross, cross
-        singular = np.zeros(B, dtype=bool)
+        cross = (self._units_flat[:, : m + 1] @ self._k_units_flat[:, m, :, None])[..., 0]
+        self._S[:, m, : m + 1] = cross
+        self._S[:, : m + 1, m] = cross
+        row = self._rows[:, :, m]
+        row[0] = b_np * scale
+        row[1] = (self._units_flat[:, m, None] @ self._y_free_col)[:, 0, 0]
+        row[2], row[3], row[4] = scale, norm, 0.0
         small = norm2 < self._sure_norm2
         if small.any():
-            singular[small] = _t_norm2(a_np[small], self.qp.dt) < 1e-20
-        self._rows[:, :, m] = b_np * scale, np.einsum("bhn,bhn->b", unit, self._y_free), scale, norm, singular
+            row[4, small] = _t_norm2(a_np[small], self.qp.dt) < 1e-20
 
     def solve(self) -> QPResult:
         """The QP with every row added so far; ``mu`` is (B,) for one row, (B, m) for several."""
-        if self.qp.vmin is not None:
-            a = self.a[0] if len(self.a) == 1 else torch.stack(self.a, 1)
-            b = self.b[0] if len(self.b) == 1 else torch.stack(self.b, 1)
-            result = self.qp.solve(self.y0, a, b, self.dtau, start=self.start, warm_start=self.warm)
-        else:
-            result = self._solve_rows()
+        result = self._solve_boxed(True) if self.qp.vmin is not None else self._solve_rows()
         self.warm = result.warm_start()
         return result
 
     def terms_only(self) -> QPResult:
         """The QP without a barrier row (the row 0 ≥ −1, always met): where the terms alone put y."""
+        if self._y_free is None:
+            self._setup()
         if self.qp.vmin is not None:
-            y0 = self.y0
-            result = self.qp.solve(y0, torch.zeros_like(y0), torch.full_like(y0[:, 0, 0], -1.0), self.dtau,
-                                   start=self.start, warm_start=self.warm)
+            result = self._solve_boxed(False)
         else:
-            if self._y_free is None:
-                self._setup()
             B = self._y_free.shape[0]
             zero = np.zeros(B)
             result = _result(self.y0, self._y_free, zero, np.full(B, OPTIMAL), zero, 1, self._active(B, 1, None))
         self.warm = result.warm_start()
         return result
+
+    def _solve_boxed(self, with_rows: bool) -> QPResult:
+        """The QP with the box (``with_rows``: and every row so far; else the terms alone). The box-free solve
+        first, for the samples whose last solve held no bound: where its y lies in the box (every velocity,
+        from the state when anchored, within [vmin, vmax]), meets its rows unrelaxed and no row is near
+        singular, it is the boxed optimum itself (the QP is strictly convex: the box-free optimum, feasible
+        for the box, is optimal with it; the bounds' multipliers are zero). A risky chunk's last step holds
+        no bound of the recipes' boxes, so its cuts cost a banded solve and an m × m dual each instead of the
+        active-set iteration. The other samples take :meth:`ChunkQP.solve`, warm-started as before."""
+        qp, y0, warm = self.qp, self.y0, self.warm
+        B, H, n = y0.shape
+        m = len(self.a) if with_rows else 1
+        take = np.zeros(B, dtype=bool)
+        if warm is None or warm[0].shape != (B, n, H):
+            take[:] = True
+        else:
+            take = ~(warm[0].any((1, 2)) | warm[1].any((1, 2)))
+        free = None
+        if take.any():
+            if with_rows:
+                free = self._solve_rows()
+                y = self._y_last
+                stiff = np.diagonal(self._S[:, :m, :m], axis1=1, axis2=2)
+                norm = self._rows[3, :, :m]
+                # the box path's tests: rows stiffer than their slack are relaxed, near-zero rows (in its w, where
+                # an anchored first velocity scales by dt) singular: both left to it
+                take &= ((free.status.numpy() == OPTIMAL) & (stiff >= 1.0 / qp.relax_weight).all(1)
+                         & (norm * norm >= self._sure_norm2 / min(1.0, qp.dt) ** 2).all(1))
+            else:
+                y = self._y_free
+            take &= self._in_box(y)
+        if take.all():
+            if free is None:
+                zero = np.zeros(B)
+                return _result(y0, y, zero, np.full(B, OPTIMAL), zero, 1, self._active(B, 1, None))
+            bar = free.active[2] if m == 1 else free.mu.numpy() > 0
+            free.active = self._active(B, m, bar)
+            return free
+        if with_rows:
+            a = self.a[0] if m == 1 else torch.stack(self.a, 1)
+            b = self.b[0] if m == 1 else torch.stack(self.b, 1)
+        else:
+            a, b = torch.zeros_like(y0), torch.full_like(y0[:, 0, 0], -1.0)
+        rest = np.flatnonzero(~take)
+        if rest.size == B:
+            return qp.solve(y0, a, b, self.dtau, start=self.start, warm_start=warm)
+        idx = torch.from_numpy(rest)
+        part = qp.solve(y0[idx], a[idx], b[idx], self.dtau, start=None if self.start is None else self.start[idx],
+                        warm_start=None if warm is None else tuple(x[rest] for x in warm))
+        if free is None:  # (a copy: the result is written to below, y is the QP's own y_free)
+            zero = np.zeros(B)
+            free = _result(y0, y.copy(), zero, np.full(B, OPTIMAL), zero, 1, self._active(B, 1, None))
+        else:
+            free.active = self._active(B, m, free.active[2] if m == 1 else free.mu.numpy() > 0)
+        free.y[idx], free.mu[idx], free.status[idx], free.slack[idx] = part.y, part.mu, part.status, part.slack
+        for full, sub in zip(free.active, part.active, strict=True):
+            full[rest] = sub
+        free.iterations = max(free.iterations, part.iterations)
+        return free
+
+    def _in_box(self, y: np.ndarray) -> np.ndarray:
+        """Per sample (B,): whether y (B, H, n) keeps every velocity bound of the box (the first velocity from
+        the state when anchored, else free), exactly."""
+        B, H, n = y.shape
+        lo, hi = self.qp._bounds(n, H, self.start is not None)
+        if self.start is None:
+            w = np.diff(y, axis=1) / self.qp.dt
+            lo, hi = lo[:, 1:], hi[:, 1:]
+        else:
+            w = np.diff(y, axis=1, prepend=_np(self.start)[:, None]) / self.qp.dt
+        return ((w >= lo.T) & (w <= hi.T)).reshape(B, -1).all(1)
 
     def _active(self, B: int, m: int, bar: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The active set a solve reports: no bounds (no box), the rows ``bar`` (inactive when None)."""
@@ -494,17 +586,26 @@ class CutRows:
         steps from the last solve's active rows, the NNLS where those do not settle)."""
         m = len(self.a)
         S = self._S[:, :m, :m]
-        b_w, s_free, scale, norm = self._rows[:4, :, :m]
-        singular = self._rows[4, :, :m] > 0
+        b_w, s_free, scale, norm, singular = self._rows[:, :, :m]
+        singular = singular > 0
         B = b_w.shape[0]
         gap = b_w - s_free
         relaxed = None
         H, n = self._y_free.shape[1:]
         bar = np.zeros((B, m), dtype=bool)  # the rows' activity of the warm start (no bounds without a box)
-        if self.warm is not None and self.warm[0].shape == (B, n, H):
-            k = min(m, self.warm[2].shape[1])
-            bar[:, :k] = self.warm[2][:, :k]
-        if m == 1:
+        warm = self.warm
+        if warm is not None and warm[0].shape == (B, n, H):
+            k = min(m, warm[2].shape[1])
+            bar[:, :k] = warm[2][:, :k]
+        if m == 1 and B == 1:  # the same rules by Python scalars
+            g, bound, stiff = float(gap[0, 0]), float(b_w[0, 0]), float(S[0, 0, 0])
+            held = not singular[0, 0] and (g > self._tol * (1 + abs(bound)) or (bool(bar[0, 0]) and g > 0))
+            soft = 1.0 / self.qp.relax_weight
+            stiffer = held and stiff < soft
+            value = g / (stiff + (soft if stiffer else 1e-13 * stiff)) if held else 0.0
+            y = self._y_free + value * self._k_units[:, 0]
+            mu, bar, relaxed = np.array([[value]]), np.array([[held]]), np.array([[stiffer]])
+        elif m == 1:
             # What the active-set iteration settles on: a row violated beyond the tolerance becomes
             # active; one violated within it stays as the warm start had it.
             bar = ~singular & ((gap > self._tol * (1 + np.abs(b_w))) | (bar & (gap > 0)))
@@ -512,11 +613,12 @@ class CutRows:
             soft = 1.0 / self.qp.relax_weight
             relaxed = bar & (stiff < soft)  # stiffer than its slack: relaxed
             reg = np.where(relaxed, soft, 1e-13 * stiff)
-            mu = np.where(bar, gap / np.where(bar, stiff + reg, 1.0), 0.0)
-            y = self._y_free + mu[:, 0, None, None] * self._k_units[:, 0]
+            mu = np.zeros((B, 1))
+            np.divide(gap, stiff + reg, out=mu, where=bar)
+            y = self._y_free + mu[:, :, None] * self._k_units[:, 0]
         else:  # the rows' activity stays the warm start's, as in the active-set iteration's rows-only exit
             mu = _rows_dual(S, gap, singular, guess=self._guess(m))
-            y = self._y_free + np.einsum("br,brhn->bhn", mu, self._k_units[:, :m])
+            y = self._y_free + (mu[:, None] @ self._k_units_flat[:, :m]).reshape(B, H, n)
         status = np.full(B, OPTIMAL, dtype=np.int64)
         slack = np.zeros(B)
         if relaxed is not None and relaxed.any():
@@ -527,6 +629,7 @@ class CutRows:
             violated = np.einsum("brhn,bhn->br", self._units[:, :m], y) < b_w - self._tol * (1 + np.abs(b_w))
             status[(singular & violated).any(1)] = SINGULAR
         self._positive = mu > 0
+        self._y_last = y
         mu = mu * scale  # multipliers of the rows as given
         return _result(self.y0, y, mu[:, 0] if m == 1 else mu, status, slack, 1, self._active(B, m, bar))
 
@@ -543,7 +646,10 @@ class CutRows:
 def _result(like: torch.Tensor, y: np.ndarray, mu: np.ndarray, status: np.ndarray, slack: np.ndarray,
             iterations: int, active: tuple[np.ndarray, np.ndarray, np.ndarray]) -> QPResult:
     """A QPResult with y, mu and slack as tensors of ``like``'s dtype and device."""
-    to = lambda x: torch.from_numpy(np.ascontiguousarray(x)).to(like)  # noqa: E731
+    if like.dtype == torch.float64 and like.device.type == "cpu":  # the arrays themselves (no copy when contiguous)
+        to = lambda x: torch.from_numpy(np.ascontiguousarray(x))  # noqa: E731
+    else:
+        to = lambda x: torch.from_numpy(np.ascontiguousarray(x)).to(like)  # noqa: E731
     return QPResult(to(y), to(mu), torch.from_numpy(status), to(slack), iterations, active)
 
 
@@ -599,15 +705,24 @@ def _t_norm2(a: np.ndarray, dt: float) -> np.ndarray:
     return (tail[:, 0] ** 2).sum(1) + dt**2 * (tail[:, 1:] ** 2).sum((1, 2))
 
 
-def _linear_term_max(y0: np.ndarray, qp: ChunkQP, dtau: float) -> float:
-    """max |c| of the linear term of :meth:`ChunkQP.solve` in w (unanchored), which scales its tolerance."""
-    tail = np.cumsum(y0[:, ::-1], 1)[:, ::-1] / dtau**2
-    c = np.concatenate([tail[:, :1], qp.dt * tail[:, 1:]], 1)
-    if qp.smooth_correction and qp.smoothing > 0:
-        c[:, 1:] += 2.0 * qp.smoothing * np.diff(y0, axis=1) / qp.dt
-        if qp.smooth_first:
-            c[:, 0] += 2.0 * qp.smoothing * y0[:, 0] / qp.dt**2
-    return float(np.abs(c).max())
+@lru_cache(maxsize=32)
+def _linear_term(horizon: int, dt: float, dtau: float, smoothing: float, correction: bool,
+                 smooth_first: bool) -> np.ndarray:
+    """M (H, H) with c = M y0 the linear term of :meth:`ChunkQP.solve` in w (unanchored) per joint: first the
+    tail sums Σ_{i ≥ k} y0_i/Δτ² (times dt beyond the first), with the correction smoothing
+    2λ(y0_k − y0_{k−1})/dt (and 2λ y0_0/dt² when the first waypoint is smoothed). max |c| scales the
+    tolerance of the box-free solve; cached, read-only."""
+    idx = np.arange(horizon)
+    M = (idx[None, :] >= idx[:, None]).astype(np.float64) / dtau**2
+    M[1:] *= dt
+    if correction and smoothing > 0:
+        k = idx[1:]
+        M[k, k] += 2.0 * smoothing / dt
+        M[k, k - 1] -= 2.0 * smoothing / dt
+        if smooth_first:
+            M[0, 0] += 2.0 * smoothing / dt**2
+    M.setflags(write=False)
+    return M
 
 
 def _frozen(x) -> np.ndarray:
@@ -728,41 +843,61 @@ def _rows_dual(S: np.ndarray, gap: np.ndarray, singular: np.ndarray, guess: np.n
     mu = np.zeros((B, m))
     for i in range(B):
         keep = ~singular[i]
-        if not keep.any():
+        if keep.all():
+            Si, gi = S[i], gap[i]
+        elif keep.any():
+            kept = np.flatnonzero(keep)
+            Si, gi = S[i][kept[:, None], kept], gap[i, kept]
+        else:
             continue
-        Si = S[i] if keep.all() else S[i][np.ix_(keep, keep)]
-        trace = np.trace(Si)  # the regularisation is relative (S scales with Δτ² and 1/λ); rows that
-        Si = Si + np.eye(len(Si)) * 1e-12 * (trace if trace > 0 else 1.0)  # the held bounds fix: S = 0
-        gi = gap[i, keep]
-        if guess is not None and _guess_is_optimal(Si, gi, guess[i, keep], mu[i], keep):
-            continue
-        L = np.linalg.cholesky(Si)
-        mu[i, keep] = nnls(L.T, np.linalg.solve(L, gi))[0]
+        trace = float(Si.diagonal().sum())  # the regularisation is relative (S scales with Δτ² and 1/λ); rows
+        Si = Si.copy()  # that the held bounds fix: S = 0
+        Si.flat[:: len(Si) + 1] += 1e-12 * (trace if trace > 0 else 1.0)
+        nu = None if guess is None else _settle_guess(Si, gi, guess[i, keep])
+        if nu is None:
+            L = np.linalg.cholesky(Si)
+            nu = nnls(L.T, np.linalg.solve(L, gi))[0]
+        mu[i, keep] = nu
     return mu
 
 
-def _guess_is_optimal(S: np.ndarray, gap: np.ndarray, active: np.ndarray, out: np.ndarray, keep: np.ndarray) -> bool:
+def _settle_guess(S: np.ndarray, gap: np.ndarray, active: np.ndarray) -> np.ndarray | None:
     """Active-set steps on ½νᵀSν − gapᵀν, ν ≥ 0, from the rows ``active``: solve on the active rows,
     drop the most negative multiplier or add the most violated row, a few times. On reaching the
-    optimality conditions (KKT: ν_active > 0 and gap − Sν ≤ 0 on the other rows) write ν into
-    ``out[keep]`` and return True; False leaves the problem to the NNLS."""
+    optimality conditions (KKT: ν_active > 0 and gap − Sν ≤ 0 on the other rows) return ν; None leaves
+    the problem to the NNLS."""
+    m = len(gap)
     active = active.copy()
-    for _ in range(2 * len(gap)):
-        if not active.any():
-            return False
-        nu = np.zeros(len(gap))
-        nu[active] = np.linalg.solve(S[np.ix_(active, active)], gap[active])
-        if (nu[active] <= 0).any():
-            active[np.flatnonzero(active)[np.argmin(nu[active])]] = False
+    for _ in range(2 * m):
+        rows = np.flatnonzero(active)
+        if rows.size == 0:
+            return None
+        x = _spd_solve(S if rows.size == m else S[rows[:, None], rows], gap if rows.size == m else gap[rows])
+        if (x <= 0).any():
+            active[rows[np.argmin(x)]] = False
             continue
-        violation = np.where(active, -np.inf, gap - S @ nu)
+        if rows.size == m:  # every row active with a positive multiplier: no other row to check
+            return x
+        nu = np.zeros(m)
+        nu[rows] = x
+        violation = gap - S @ nu
+        violation[rows] = -np.inf
         worst = int(np.argmax(violation))
         if violation[worst] <= 0:
-            out[keep] = nu
-            return True
+            return nu
         active[worst] = True
-    return False
+    return None
+
+
+def _spd_solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """A⁻¹b for a small symmetric positive definite A (Cholesky, LAPACK ``posv``; LU where that fails)."""
+    if len(b) == 1:
+        return b / A[0, 0]
+    _, x, info = lapack.dposv(A, b)
+    return x if info == 0 else np.linalg.solve(A, b)
 
 
 def _np(x: torch.Tensor) -> np.ndarray:
+    if x.dtype == torch.float64 and x.device.type == "cpu" and not x.requires_grad:
+        return x.numpy()  # its memory: read only here
     return x.detach().to("cpu", torch.float64).numpy()

@@ -1,5 +1,7 @@
 """The structured QP solver against a reference solver (proxsuite through qpsolvers)."""
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -169,6 +171,50 @@ def test_cut_rows_agree_with_the_dense_solver_and_the_reference_row_by_row(smoot
     assert (torch.einsum("bmhn,bhn->bm", torch.tensor(a), res.y) >= torch.tensor(b) - 1e-8).all()
 
 
+@pytest.mark.parametrize("B", [1, 3])
+@pytest.mark.parametrize("anchored", [False, True])
+def test_cut_rows_under_a_box_take_the_box_free_solve_where_no_bound_binds(B, anchored):
+    """CutRows with a box (CBF-FM's last denoising step): where the box-free optimum lies in the box it is the
+    boxed optimum, taken without the active-set iteration (``iterations`` 1; a cold box path takes >= 2), equal to
+    ChunkQP.solve's box path and to proxsuite, row by row; a sample whose bounds bind (a joint 3x faster than the
+    box) takes the box path, warm-started from its own last solve, the others stay box-free."""
+    rng = np.random.default_rng(3 + B + 10 * anchored)
+    H, n, m, dtau, dt, lam, vmax = 10, 3, 4, 0.2, 1 / 30, 30.0, 1.0
+    speed = np.full((B, 1, n), 0.1 * vmax * dt)
+    fast = B > 1  # sample 0's first joint moves faster than the box allows
+    if fast:
+        speed[0, 0, 0] = 3.0 * vmax * dt
+    y0 = np.cumsum(np.ones((B, H, n)) * speed + rng.normal(size=(B, H, n)) * 0.01 * vmax * dt, 1)
+    start = y0[:, 0] - speed[:, 0] if anchored else None
+    kw = dict(dt=dt, smoothing=lam, smooth_correction=True, vmin=np.full(n, -vmax), vmax=np.full(n, vmax))
+    qp = ChunkQP(**kw)
+    y0_t, start_t = torch.tensor(y0), None if start is None else torch.tensor(start)
+    base = qp.solve(y0_t, torch.zeros_like(y0_t), torch.full((B,), -1.0, dtype=torch.float64), dtau, start=start_t)
+    a, _ = _random_rows(rng, B, H, n, m, y0)  # small cuts from the boxed terms-only chunk: feasible, bounds idle
+    b = (a * base.y.numpy()[:, None]).sum((2, 3)) + rng.uniform(0.001, 0.01, size=(B, m))
+    cuts = qp.rows(y0_t, dtau, start=start_t)
+    for r in range(m):
+        cuts.add(torch.tensor(a[:, r]), torch.tensor(b[:, r]))
+        res = cuts.solve()
+        rows_a, rows_b = torch.tensor(a[:, : r + 1]), torch.tensor(b[:, : r + 1])
+        box = qp.solve(y0_t, rows_a[:, 0] if r == 0 else rows_a, rows_b[:, 0] if r == 0 else rows_b, dtau,
+                       start=start_t)
+        assert res.status.tolist() == box.status.tolist() == [OPTIMAL] * B
+        assert torch.allclose(res.y, box.y, rtol=0, atol=1e-9), float((res.y - box.y).abs().max())
+        assert torch.allclose(res.mu, box.mu, rtol=1e-6, atol=1e-9)
+        held = res.active[0].any((1, 2)) | res.active[1].any((1, 2))
+        assert held.tolist() == [fast] + [False] * (B - 1)
+        if not fast:
+            assert res.iterations == 1
+        for i in range(B):
+            ref = reference(y0[i], list(a[i, : r + 1]), list(b[i, : r + 1]), dtau, dt, lam, np.full(n, -vmax),
+                            np.full(n, vmax), None if start is None else start[i], correction=True)
+            assert np.abs(res.y[i].numpy() - ref).max() < 1e-6
+    free = qp.rows(y0_t, dtau, start=start_t).terms_only()
+    box = qp.solve(y0_t, torch.zeros_like(y0_t), torch.full((B,), -1.0, dtype=torch.float64), dtau, start=start_t)
+    assert torch.allclose(free.y, box.y, rtol=0, atol=1e-9)
+
+
 def test_cut_rows_chunk_smoothing_at_maze_size_matches_the_dense_solve():
     """The Maze2D setting (H = 384, 2 dims, the paper's λ‖Dy‖² with λ = 3000, Δτ = 1/16), with more
     rows than CutRows first stores (10 > 8): banded and dense solves agree."""
@@ -259,6 +305,24 @@ def test_rows_dual_accepts_a_guess_only_when_it_is_the_optimum():
         exact = _rows_dual(S, gap, singular)
         for guess in (exact > 0, np.ones((1, m), dtype=bool), rng.random((1, m)) < 0.5):
             assert np.abs(_rows_dual(S, gap, singular, guess=guess) - exact).max() < 1e-9 * (1 + np.abs(exact).max())
+
+
+def test_the_rows_dual_imports_nothing_inside_a_solve():
+    """The rows' NNLS (taken where no warm guess settles the dual) imports nothing at solve time: a first
+    ``import scipy.optimize`` inside a QArm risky chunk's second cut cost that chunk 0.37 s (issue 9: the bench's
+    214–330 ms p99). In a fresh interpreter, as the bench and eval run."""
+    code = (
+        "import sys\n"
+        "import numpy as np\n"
+        "from barrierflow.plugins.qp import _rows_dual\n"
+        "before = set(sys.modules)\n"
+        "S = np.array([[[2.0, 1.0], [1.0, 2.0]]])\n"
+        "mu = _rows_dual(S, np.array([[1.0, -3.0]]), np.zeros((1, 2), dtype=bool))\n"
+        "assert mu[0, 0] > 0 and mu[0, 1] == 0\n"
+        "print(sorted(set(sys.modules) - before))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
 
 
 def _dense_held(active, bound, rhs, P):
