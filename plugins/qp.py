@@ -458,7 +458,10 @@ class CutRows:
             scale = 1.0 / norm if norm > 0 else 1.0
             unit = self._units[:, m]
             np.multiply(a_np, scale, out=unit)
-            self._k_units[:, m] = self._kinv(unit)
+            if self._held is None and unit.shape[1] > 1:  # K⁻¹ of the chunk's joints: one banded solve
+                self._k_units[0, m] = lapack.dpttrs(*self._factor, unit[0])[0]
+            else:
+                self._k_units[:, m] = self._kinv(unit)
             cross = self._units_flat[0, : m + 1] @ self._k_units_flat[0, m]
             self._S[0, m, : m + 1] = cross
             self._S[0, : m + 1, m] = cross
@@ -585,6 +588,8 @@ class CutRows:
         """The box-free dual: one row in closed form, several on their Schur complement (active-set
         steps from the last solve's active rows, the NNLS where those do not settle)."""
         m = len(self.a)
+        if m == 1 and self._S.shape[0] == 1:
+            return self._solve_one_row()
         S = self._S[:, :m, :m]
         b_w, s_free, scale, norm, singular = self._rows[:, :, :m]
         singular = singular > 0
@@ -597,15 +602,7 @@ class CutRows:
         if warm is not None and warm[0].shape == (B, n, H):
             k = min(m, warm[2].shape[1])
             bar[:, :k] = warm[2][:, :k]
-        if m == 1 and B == 1:  # the same rules by Python scalars
-            g, bound, stiff = float(gap[0, 0]), float(b_w[0, 0]), float(S[0, 0, 0])
-            held = not singular[0, 0] and (g > self._tol * (1 + abs(bound)) or (bool(bar[0, 0]) and g > 0))
-            soft = 1.0 / self.qp.relax_weight
-            stiffer = held and stiff < soft
-            value = g / (stiff + (soft if stiffer else 1e-13 * stiff)) if held else 0.0
-            y = self._y_free + value * self._k_units[:, 0]
-            mu, bar, relaxed = np.array([[value]]), np.array([[held]]), np.array([[stiffer]])
-        elif m == 1:
+        if m == 1:
             # What the active-set iteration settles on: a row violated beyond the tolerance becomes
             # active; one violated within it stays as the warm start had it.
             bar = ~singular & ((gap > self._tol * (1 + np.abs(b_w))) | (bar & (gap > 0)))
@@ -632,6 +629,29 @@ class CutRows:
         self._y_last = y
         mu = mu * scale  # multipliers of the rows as given
         return _result(self.y0, y, mu[:, 0] if m == 1 else mu, status, slack, 1, self._active(B, m, bar))
+
+    def _solve_one_row(self) -> QPResult:
+        """:meth:`_solve_rows` for one chunk and one row (every step's first cut at batch 1), by Python scalars:
+        the same rules, operations and results."""
+        bound, s_free, scale, norm, singular = self._rows[:, 0, 0].tolist()
+        g, stiff = bound - s_free, float(self._S[0, 0, 0])
+        warm = self.warm
+        was = warm is not None and warm[0].shape == (1, *self._y_free.shape[:0:-1]) and warm[2].shape[1] > 0 \
+            and bool(warm[2][0, 0])
+        held = not singular and (g > self._tol * (1 + abs(bound)) or (was and g > 0))
+        soft = 1.0 / self.qp.relax_weight
+        stiffer = held and stiff < soft  # stiffer than its slack: relaxed
+        value = g / (stiff + (soft if stiffer else 1e-13 * stiff)) if held else 0.0
+        y = self._y_free + value * self._k_units[:, 0]
+        status, slack = OPTIMAL, 0.0
+        if stiffer:
+            status, slack = RELAXED, max(bound - (s_free + stiff * value), 0.0) * norm
+        if singular and float(self._units_flat[0, 0] @ y.reshape(-1)) < bound - self._tol * (1 + abs(bound)):
+            status = SINGULAR
+        self._positive = np.array([[value > 0]])
+        self._y_last = y
+        return _result(self.y0, y, np.array([value * scale]), np.array([status]), np.array([slack]), 1,
+                       self._active(1, 1, np.array([[held]])))
 
     def _guess(self, m: int) -> np.ndarray | None:
         """The rows likely active in a solve with m rows: those of the last solve, and the rows added since."""

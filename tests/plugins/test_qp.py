@@ -242,6 +242,9 @@ def test_cut_rows_flag_singular_and_relaxed_rows_like_the_dense_solver():
     for qp in (ChunkQP(dt=0.1, smoothing=0.01), dense):
         res = qp.solve(y0, a, b, 0.1)
         assert res.status.tolist() == [SINGULAR, OPTIMAL] and torch.equal(res.y, y0)
+        for i in range(2):  # one chunk at a time (CutRows' batch-1 path)
+            res = qp.solve(y0[i:i + 1], a[i:i + 1], b[i:i + 1], 0.1)
+            assert res.status.tolist() == [[SINGULAR, OPTIMAL][i]] and torch.equal(res.y, y0[:1])
     stiff = torch.ones(1, 6, 2, dtype=torch.float64)
     for qp in (ChunkQP(dt=0.1, smoothing=1e9, relax_weight=1e3),
                ChunkQP(dt=0.1, smoothing=1e9, relax_weight=1e3, vmin=np.full(2, -1e6), vmax=np.full(2, 1e6))):
