@@ -588,8 +588,8 @@ class CutRows:
         """The box-free dual: one row in closed form, several on their Schur complement (active-set
         steps from the last solve's active rows, the NNLS where those do not settle)."""
         m = len(self.a)
-        if m == 1 and self._S.shape[0] == 1:
-            return self._solve_one_row()
+        if self._S.shape[0] == 1:
+            return self._solve_one_row() if m == 1 else self._solve_chunk_rows(m)
         S = self._S[:, :m, :m]
         b_w, s_free, scale, norm, singular = self._rows[:, :, :m]
         singular = singular > 0
@@ -652,6 +652,32 @@ class CutRows:
         self._y_last = y
         return _result(self.y0, y, np.array([value * scale]), np.array([status]), np.array([slack]), 1,
                        self._active(1, 1, np.array([[held]])))
+
+    def _solve_chunk_rows(self, m: int) -> QPResult:
+        """:meth:`_solve_rows` for one chunk and several rows: the same dual (:func:`_chunk_dual`) and rules."""
+        b_w, s_free, scale, _, singular = self._rows[:, 0, :m]
+        singular = singular > 0
+        last = self._positive
+        guess = None
+        if last is not None:
+            guess = np.ones(m, dtype=bool)
+            guess[: last.shape[1]] = last[0]
+        mu = _chunk_dual(self._S[0, :m, :m], b_w - s_free, singular, guess)
+        y = self._y_free + (mu @ self._k_units_flat[0, :m]).reshape(self._y_free.shape)
+        status = OPTIMAL
+        if singular.any():
+            violated = self._units_flat[0, :m] @ y.reshape(-1) < b_w - self._tol * (1 + np.abs(b_w))
+            if (singular & violated).any():
+                status = SINGULAR
+        H, n = self._y_free.shape[1:]
+        bar = np.zeros((1, m), dtype=bool)  # the rows' activity of the warm start, as in :meth:`_solve_rows`
+        warm = self.warm
+        if warm is not None and warm[0].shape == (1, n, H):
+            k = min(m, warm[2].shape[1])
+            bar[:, :k] = warm[2][:, :k]
+        self._positive = (mu > 0)[None]
+        self._y_last = y
+        return _result(self.y0, y, (mu * scale)[None], np.array([status]), np.zeros(1), 1, self._active(1, m, bar))
 
     def _guess(self, m: int) -> np.ndarray | None:
         """The rows likely active in a solve with m rows: those of the last solve, and the rows added since."""
@@ -862,22 +888,29 @@ def _rows_dual(S: np.ndarray, gap: np.ndarray, singular: np.ndarray, guess: np.n
     B, m = gap.shape
     mu = np.zeros((B, m))
     for i in range(B):
-        keep = ~singular[i]
-        if keep.all():
-            Si, gi = S[i], gap[i]
-        elif keep.any():
-            kept = np.flatnonzero(keep)
-            Si, gi = S[i][kept[:, None], kept], gap[i, kept]
-        else:
-            continue
-        trace = float(Si.diagonal().sum())  # the regularisation is relative (S scales with Δτ² and 1/λ); rows
-        Si = Si.copy()  # that the held bounds fix: S = 0
-        Si.flat[:: len(Si) + 1] += 1e-12 * (trace if trace > 0 else 1.0)
-        nu = None if guess is None else _settle_guess(Si, gi, guess[i, keep])
-        if nu is None:
-            L = np.linalg.cholesky(Si)
-            nu = nnls(L.T, np.linalg.solve(L, gi))[0]
-        mu[i, keep] = nu
+        mu[i] = _chunk_dual(S[i], gap[i], singular[i], None if guess is None else guess[i])
+    return mu
+
+
+def _chunk_dual(S: np.ndarray, gap: np.ndarray, singular: np.ndarray, guess: np.ndarray | None) -> np.ndarray:
+    """:func:`_rows_dual` of one sample (S (m, m), gap, singular and guess (m,)): ν (m,), 0 on singular rows."""
+    mu = np.zeros(len(gap))
+    keep = ~singular
+    if keep.all():
+        Si, gi = S, gap
+    elif keep.any():
+        kept = np.flatnonzero(keep)
+        Si, gi = S[kept[:, None], kept], gap[kept]
+    else:
+        return mu
+    trace = float(Si.diagonal().sum())  # the regularisation is relative (S scales with Δτ² and 1/λ); rows that
+    Si = Si.copy()  # the held bounds fix: S = 0
+    Si.flat[:: len(Si) + 1] += 1e-12 * (trace if trace > 0 else 1.0)
+    nu = None if guess is None else _settle_guess(Si, gi, guess[keep])
+    if nu is None:
+        L = np.linalg.cholesky(Si)
+        nu = nnls(L.T, np.linalg.solve(L, gi))[0]
+    mu[keep] = nu
     return mu
 
 
