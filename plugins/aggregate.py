@@ -34,5 +34,6 @@ def chunk_barrier_by_barrier(h: torch.Tensor, grad: torch.Tensor, kappa: float) 
 
 
 def chunk_barrier_value(h: torch.Tensor, kappa: float) -> torch.Tensor:
-    """``eq_log_exp`` alone, for (B, H, m) values (or any layout: every entry of a sample counts)."""
-    return -torch.logsumexp(-kappa * h.flatten(1), dim=1) / kappa
+    """``eq_log_exp`` alone, for (B, H, m) values (or any layout: every entry of a sample counts); the sign folded
+    into the division (the same values, one operation fewer)."""
+    return torch.logsumexp(h.flatten(1) * -kappa, dim=1) / -kappa

@@ -1,5 +1,6 @@
 """Time per plan of the maze recipe's CBF-FM over FM's, the two interleaved plan by plan in one process
-(`barrierflow eval` runs the modes one after another, so its ratio carries the machine's drift).
+(`barrierflow eval` runs the modes one after another, so its ratio carries the machine's drift); also in
+thread CPU time (``ratio_cpu``), which the other jobs on a shared machine disturb less than the wall clock.
 
     python scripts/bench_maze.py --episodes 100 --set policy.num_steps=16 [--json]
 
@@ -47,15 +48,17 @@ def main(argv: list[str] | None = None) -> dict:
     condition = policy.condition({"start": torch.as_tensor(settings.start)[None],
                                   "goal": torch.as_tensor(settings.goal)[None]})
     seconds = {mode: [] for mode in samplers}
+    cpu = {mode: [] for mode in samplers}
     stats = {"safe": 0, "trap": 0, "cuts": 0.0, "unmet": 0}
     shape = {mode: {"curvature": [], "accel": []} for mode in samplers}
     for trial in range(args.seed, args.seed + args.episodes):
         for mode, sampler in samplers.items():
             z0 = torch.randn(1, *policy.chunk_shape, generator=torch.Generator().manual_seed(trial))
             z0[:, [0, -1]] = condition["pinned"]
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             z, trace = sampler.sample(z0=z0, condition=condition)
             seconds[mode].append(time.perf_counter() - t0)
+            cpu[mode].append(time.thread_time() - c0)
             plan = policy.action_space.to_physical(z.double())[0].numpy()
             m = plan_metrics(plan, z[0].double().numpy(), barriers, settings.trap_jump, settings.accel_dt)
             shape[mode]["curvature"].append(m["curvature"])
@@ -68,6 +71,7 @@ def main(argv: list[str] | None = None) -> dict:
     fm, cbf = (np.array(seconds[mode]) for mode in ("none", "cbf_fm"))
     out = {"episodes": args.episodes, "steps": recipe.policy.num_steps, "fm_ms": 1e3 * fm.mean(),
            "cbf_fm_ms": 1e3 * cbf.mean(), "ratio": cbf.mean() / fm.mean(), "ratio_median": float(np.median(cbf / fm)),
+           "ratio_cpu": float(np.sum(cpu["cbf_fm"]) / np.sum(cpu["none"])),
            "safe_trials": stats["safe"], "trap_trials": stats["trap"], "cuts_per_plan": stats["cuts"] / args.episodes,
            "unmet_steps": stats["unmet"],
            **{f"{key}_{mode}": float(np.mean(values)) for mode, keys in shape.items() for key, values in keys.items()}}
@@ -75,7 +79,8 @@ def main(argv: list[str] | None = None) -> dict:
         print(json.dumps(out))
     else:
         print(f"FM {out['fm_ms']:.1f} ms, CBF-FM {out['cbf_fm_ms']:.1f} ms per plan: {out['ratio']:.3f}× "
-              f"(median of per-plan ratios {out['ratio_median']:.3f}); CBF-FM safe {stats['safe']}/{args.episodes}, "
+              f"(median of per-plan ratios {out['ratio_median']:.3f}, thread CPU time {out['ratio_cpu']:.3f}); "
+              f"CBF-FM safe {stats['safe']}/{args.episodes}, "
               f"trapped {stats['trap']}, {out['cuts_per_plan']:.1f} cuts per plan, {stats['unmet']} unmet steps; "
               f"curvature FM {out['curvature_none']:.1f}, CBF-FM {out['curvature_cbf_fm']:.1f}; "
               f"accel FM {out['accel_none']:.1f}, CBF-FM {out['accel_cbf_fm']:.2f}")

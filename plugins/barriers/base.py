@@ -25,7 +25,8 @@ def per_waypoint(param: torch.Tensor, like: torch.Tensor, trailing: int) -> torc
     a leading waypoint axis ``(H, …)`` or batch and waypoint axes ``(B, H, …)`` for
     obstacles that move over the chunk.
     """
-    param = param.to(like)
+    if param.dtype != like.dtype or param.device != like.device:
+        param = param.to(like)
     lead = param.dim() - trailing
     if lead == 0:
         return param
@@ -44,8 +45,17 @@ def per_waypoint(param: torch.Tensor, like: torch.Tensor, trailing: int) -> torc
 
 def sum_last(x: torch.Tensor) -> torch.Tensor:
     """``x.sum(-1)`` as a matrix-vector product: torch's CPU reduction over a last axis of 2 or 3 costs
-    ~10× as much on chunks of a few hundred waypoints, and the barriers evaluate every cut."""
-    return x @ x.new_ones(x.shape[-1])
+    ~10× as much on chunks of a few hundred waypoints, and the barriers evaluate every cut (the ones
+    vector is made once per size, dtype and device)."""
+    key = (x.shape[-1], x.dtype, x.device)
+    ones = _ONES.get(key)
+    if ones is None:
+        with torch.inference_mode(False):  # a normal tensor: usable under autograd and inference mode alike
+            ones = _ONES[key] = torch.ones(x.shape[-1], dtype=x.dtype, device=x.device)
+    return x @ ones
+
+
+_ONES: dict[tuple[int, torch.dtype, torch.device], torch.Tensor] = {}  # sum_last's ones vectors
 
 
 class Barrier(ABC):

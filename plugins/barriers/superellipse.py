@@ -56,7 +56,7 @@ class SuperellipseBarrier(Barrier):
             raise ValueError(
                 f"SuperellipseBarrier: center has {c.shape[-1]} components, the frame position has {p.shape[-1]}"
             )
-        return (p - c) / self.radius
+        return p - c if self.radius == 1.0 else (p - c) / self.radius  # x / 1 is x: one operation fewer
 
     def __repr__(self) -> str:
         return (
