@@ -152,34 +152,34 @@ def test_without_recovery_unsafe_noise_only_approaches_the_safe_set(recovery):
 
 
 @pytest.mark.parametrize("name", sorted(BARRIERS))
-def test_recovering_steps_are_certified_at_every_waypoint(name):
+def test_recovering_chunks_hold_the_flows_prediction_at_every_waypoint(name):
     """Recomputed from the iterates: a chunk that is or was unsafe (h < 0 at an active step so far,
-    finite-time recovery, not passing through) raises its worst waypoint m = min_i h_i by
-    m(z_{k+1}) ≥ max((1 − αΔτ) m_k, m_k + (0 − m_k)/K_left), so the last step leaves every
-    waypoint ≥ 0; a safe step keeps the soft-min condition on h. cbf_residual reports exactly that
-    deficit. Some recovering steps end with the soft-min below what a soft-min rule (h_k + (0 − h_k)/K_left)
-    asks: the rule is in use. Fails for a rule that accepts on a weaker level (e.g. the mean waypoint),
-    paces the climb from the soft-min (m ≥ h makes its early targets vacuous) or ignores the target."""
+    finite-time recovery, not passing through) is held where the flow will take it: its prediction of the
+    final chunk after the step, P = z_k + (1 − τ_k)/Δτ · (z_{k+1} − z_k), has every waypoint ≥ 0 (the margin)
+    at every recovering step, and at the last step P is the returned chunk; a safe step keeps the soft-min
+    condition on h. cbf_residual reports exactly that deficit. Some recovering iterates are still inside the
+    barrier: the noisy iterate is not pushed out ahead of the flow (a push that the flow's prediction then
+    carried into the returned chunk, which ended further out than needed). Fails for a rule that holds the
+    iterate, accepts on a weaker level (e.g. the soft-min or the mean waypoint) or ignores the target."""
     steps = 10
     _z, _, trace, zs, alpha = run("discrete", steps, BARRIERS[name])
     dtau, k_s = 1 / steps, 5
-    soft_only, unsafe_before = 0, torch.zeros(32, dtype=torch.bool)
+    inside_iterates, unsafe_before = 0, torch.zeros(32, dtype=torch.bool)
     for k in range(k_s, steps):
         h_k, h_next = chunk_h(zs[k], name), chunk_h(zs[k + 1], name)
-        m_k, m_next = waypoint_h(zs[k], name).amin(1), waypoint_h(zs[k + 1], name).amin(1)
+        ahead = zs[k] + (1 - k * dtau) / dtau * (zs[k + 1] - zs[k])
+        m_ahead, m_next = waypoint_h(ahead, name).amin(1), waypoint_h(zs[k + 1], name).amin(1)
         passing = trace.steps[k]["cbf_passing"]
-        unsafe_before = unsafe_before | ((h_k < 0) & ~passing)  # once unsafe, a chunk climbs to the end
+        unsafe_before = unsafe_before | ((h_k < 0) & ~passing)  # once unsafe, a chunk is held to the end
         recovering = unsafe_before & ~passing
         torch.testing.assert_close(trace.steps[k]["cbf_recovering"], recovering)
-        climb = torch.maximum((1 - alpha * dtau) * m_k, m_k - m_k / (steps - k))
-        target = torch.where(recovering, climb, (1 - alpha * dtau) * h_k)
-        level = torch.where(recovering, m_next, h_next)
+        level = torch.where(recovering, m_ahead, h_next)
+        target = torch.where(recovering, 0.0, (1 - alpha * dtau) * h_k)
         deficit = torch.where(passing, 0.0, torch.relu(target - level))
         torch.testing.assert_close(trace.steps[k]["cbf_residual"], deficit, rtol=0, atol=1e-9)
         assert (deficit[recovering] <= 1e-9).all()
-        soft_rule = torch.maximum((1 - alpha * dtau) * h_k, h_k - h_k / (steps - k))
-        soft_only += int((recovering & (h_next < soft_rule - 1e-6)).sum())
-    assert soft_only > 0
+        inside_iterates += int((recovering & (m_next < -1e-6)).sum())
+    assert inside_iterates > 0
     assert (waypoint_h(zs[-1], name).amin(1) >= 0).all()
 
 
@@ -193,3 +193,30 @@ def test_the_iterates_before_tau_s_are_traced_and_bound_the_decay():
     torch.testing.assert_close(trace.summary["h_start"], hs[0], rtol=0, atol=1e-12)
     decay = torch.relu(-(hs[1:] - hs[:-1]) / dtau).amax(0)
     torch.testing.assert_close(trace.summary["decay_M"], decay, rtol=0, atol=1e-10)
+
+
+def test_recovery_lands_a_chunk_at_the_margin_not_beyond():
+    """A flow whose chunk depends on the iterate (Gaussian data: x̂₁ = E[x₁ | z_τ]), data 1–6 cm across a
+    wall (h = y − 2.45), the noisy iterates ~1.2 across it at τ_s. Finite-time recovery brings every chunk
+    to the wall and no further: min h of the returned chunks lies in [0, 0.01] and they move 2 mm on
+    average from the unfiltered ones. Held on the iterate instead, the push that lifts the noisy iterate out
+    is carried by the flow's prediction into the returned chunk (min h 0.025–0.035, 35 mm on average)."""
+    steps, sig2 = 10, 0.05**2
+    x = torch.linspace(-2, 2, H, dtype=torch.float64)
+    mu = torch.stack([x, 2.5 - 0.06 * torch.exp(-4 * x**2)], -1)
+
+    def gaussian(z, tau, condition):
+        t = tau.view(-1, 1, 1).double()
+        x1 = mu + t * sig2 / (t * t * sig2 + (1 - t) ** 2) * (z - t * mu)
+        return (x1 - z) / (1 - t).clamp_min(1e-3)
+
+    wall = WallBarrier([0.0, 1.0], 2.45)
+    z0 = torch.randn(64, H, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    cb = CBFFM(wall, KIN, alpha=7.2, kappa=KAPPA, tau_s=TAU_S, condition="discrete", recovery="finite_time")
+    z, trace = Sampler(gaussian, steps, callbacks=[cb]).sample(z0=z0.clone())
+    unfiltered, _ = Sampler(gaussian, steps).sample(z0=z0.clone())
+    assert (wall.value(unfiltered, KIN).amin(1) < 0).sum() >= 60  # the data is across the wall
+    assert bool(trace.steps[int(TAU_S * steps)]["cbf_recovering"].all())  # and so is every noisy iterate at τ_s
+    m = wall.value(z, KIN).amin(1)
+    assert (m >= 0).all() and (m <= 0.01).all(), (m.min(), m.max())
+    assert (z - unfiltered).norm(dim=-1).mean() <= 0.005
