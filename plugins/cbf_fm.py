@@ -222,11 +222,12 @@ class CBFFM(SamplerCallback):
         soft, exact = self._timed_levels(run, q, kin)
         return torch.where(recovering, exact, soft)
 
-    def _level(self, per_waypoint: torch.Tensor, recovering: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _level(self, per_waypoint: torch.Tensor, recovering: torch.Tensor,
+               all_recovering: bool) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`_certified_level` (B,) and the exact minimum (B,) from every barrier's values at every waypoint
         (any layout with the batch first: (B, H, m), or (B, m, H) as :meth:`_timed_waypoints` returns them)."""
         exact = per_waypoint.flatten(1).amin(1)
-        if bool(recovering.all()):
+        if all_recovering:
             return exact, exact
         return torch.where(recovering, exact, chunk_barrier_value(per_waypoint, self.kappa)), exact
 
@@ -286,7 +287,7 @@ class CBFFM(SamplerCallback):
             cuts, free, base, solve_s = self._terms_only(run, y0, ctx.dtau, start, centre)
             x1 = q + (1.0 - ctx.tau) * dq
             chunks = [q, x1]
-            if not (self._hold_ahead and bool(run.recovering.all())):
+            if not (self._hold_ahead and run.held):
                 chunks.append(base)
             if self._hold_ahead:
                 chunks.append(torch.lerp(q, base, (1.0 - ctx.tau) / ctx.dtau))
@@ -300,21 +301,25 @@ class CBFFM(SamplerCallback):
             passing = self._passing_through(run, q, dq, h, ctx, kin, start, x1=(x1, soft[k + 1]))
             base_levels = (base, soft[k + 2], exact[k + 2])  # skipped: the prediction's (read only for passing chunks)
         run.active_steps += 1
-        recovering = (h < 0) & ~passing if self.recovery == "finite_time" else torch.zeros_like(h, dtype=torch.bool)
-        if self.condition == "discrete":  # once unsafe, a chunk is held on its prediction to the end
-            run.recovering = run.recovering | recovering
-            recovering = run.recovering & ~passing
+        # Whether a chunk passes through (read on the host by the discrete step only, which syncs anyway; the
+        # continuous one assumes so): the uniform masks skip their selections (the same values).
+        any_passing = self.condition == "continuous" or bool(passing.any())
+        if self.recovery == "finite_time":
+            recovering = (h < 0) & ~passing if any_passing else h < 0
+        else:
+            recovering = torch.zeros_like(h, dtype=torch.bool)
         if self.condition == "continuous":
             result, y, residual, solve_s = self._continuous_step(run, ctx, q, h, grad, y0, recovering, passing, start,
                                                                  centre)
-        else:
+        else:  # once unsafe, a chunk is held on its prediction to the end
+            run.recovering = run.recovering | recovering
+            run.held = bool(run.recovering.all())
+            recovering = run.recovering & ~passing if any_passing else run.recovering
             result, y, residual, solve_s = self._discrete_step(
                 run, ctx, kin, q, h, y0, recovering, passing, start, cuts, free, base_levels,
-                exact[-1] if self._hold_ahead else None, solve_s)
-        closed_form = run.qp is None and self.condition == "continuous"  # eq_qp_sol: never relaxed, y = y0 + μa
-        if not closed_form:
-            run.relaxed += result.status == RELAXED
-        run.singular += result.status == SINGULAR
+                exact[-1] if self._hold_ahead else None, solve_s, any_passing)
+        run.statuses.append(result.status)  # counted at the end (on_sample_end)
+        closed_form = run.qp is None and self.condition == "continuous"  # eq_qp_sol: y = y0 + μa
         delta_phys = (y - y0) / ctx.dtau
         ctx.trace.log("h", h)
         mu = result.mu if result.mu.dim() == 1 else result.mu.sum(1)
@@ -328,7 +333,7 @@ class CBFFM(SamplerCallback):
             ctx.trace.log("cbf_cuts", run.cuts)
         if residual is not None:
             ctx.trace.log("cbf_residual", residual)
-            run.unmet += residual > 0
+            run.residuals.append(residual)
         if self.recovery == "finite_time":
             ctx.trace.log("cbf_recovering", recovering)
         ctx.trace.log("cbf_passing", passing)
@@ -394,7 +399,7 @@ class CBFFM(SamplerCallback):
         return cuts, free, base, time.perf_counter() - t0
 
     def _discrete_step(self, run, ctx, kin, q, h, y0, recovering, passing, start, cuts, free, base_levels,
-                       base_ahead, solve_s):
+                       base_ahead, solve_s, any_passing):
         """h(z_{k+1}) ≥ (1 − αΔτ) h(z_k) on the Euler iterate, by cutting planes from z + vΔτ.
 
         The first linearisation is at the terms-only iterate (``base_levels``: it, its h and its exact
@@ -416,13 +421,19 @@ class CBFFM(SamplerCallback):
         noisy waypoints, 3–7 cuts a step. Paced on h, the early targets are vacuous (a sphere's m ≥ −1 while
         the soft-min of a plan through it falls below −1: nothing moves until the last steps).
         """
+        # ``any_passing``, ``all_recovering``: the uniform masks skip their selections (the same values).
+        all_recovering = bool(recovering.all())
+        any_recovering = all_recovering or bool(recovering.any())
         target = (1.0 - self.alpha * ctx.dtau) * h
         ahead = None  # a recovering chunk's prediction P(y) = shift + scale·y
-        if base_ahead is not None and bool(recovering.any()):
-            scale = torch.where(recovering, (1.0 - ctx.tau) / ctx.dtau, 1.0)[:, None, None]
+        if base_ahead is not None and any_recovering:
+            c = (1.0 - ctx.tau) / ctx.dtau
+            scale = (torch.full_like(h, c) if all_recovering else torch.where(recovering, h.new_tensor(c), 1.0))
+            scale = scale.view(-1, 1, 1)
             ahead = ((1.0 - scale) * q, scale)
-            target = torch.where(recovering, self.margin, target)
-        target = torch.where(passing, -math.inf, target)
+            target = torch.full_like(h, self.margin) if all_recovering else torch.where(recovering, self.margin, target)
+        if any_passing:
+            target = torch.where(passing, -math.inf, target)
         if start is not None:
             # A from-state box keeps the chunk near the robot: the level that holding the state
             # keeps, h(hold), is always reachable, a higher one may not be — in the level the step
@@ -433,26 +444,35 @@ class CBFFM(SamplerCallback):
             target = torch.minimum(target, torch.where(recovering, run.h_hold[1], run.h_hold[0]))
         # Cuts aim a hair above the target: for a concave h the linearisation over-estimates
         # h, and the small lift absorbs that once the iterates are close.
-        lifted = target + 1e-7 * (1 + torch.where(passing, 0.0, target).abs())
+        lifted = target + 1e-7 * (1 + (torch.where(passing, 0.0, target) if any_passing else target).abs())
         y, soft_y, exact_y = base_levels
         if ahead is not None:
-            exact_y = torch.where(recovering, base_ahead, exact_y)
+            exact_y = base_ahead if all_recovering else torch.where(recovering, base_ahead, exact_y)
         view = (lambda c: c) if ahead is None else (lambda c: torch.addcmul(ahead[0], ahead[1], c))
-        level_y, result, at_y, aims = torch.where(recovering, exact_y, soft_y), None, None, None
+
+        def linearised(c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+            """Where the cuts linearise (the iterate, or its prediction where held), its values and gradients."""
+            c = view(c)
+            return c, *self._timed_waypoints(run, c, kin)
+
+        level_y = exact_y if all_recovering else torch.where(recovering, exact_y, soft_y)
+        result, at_y, aims = None, None, None
         for _ in range(self.sqp_iters):
             unmet = level_y < target
-            if not bool(unmet.any()) or (result is not None and bool((result.status[unmet] == RELAXED).all())):
-                break  # met, or every unmet sample's cut is incompatible with the box: more cuts won't help
+            if not bool(unmet.any()):
+                break  # met
+            if result is not None and bool((relaxed := result.status == RELAXED).any()) and bool(relaxed[unmet].all()):
+                break  # every unmet sample's cut is incompatible with the box: more cuts won't help
             if at_y is None:  # the Jacobian only once a cut is needed
-                at_y = self._timed_waypoints(run, view(y), kin)
-            if aims is None and bool(recovering.any()):  # the target in each barrier's distance form (B, m)
+                at_y = linearised(y)
+            if aims is None and any_recovering:  # the target in each barrier's distance form (B, m, 1)
                 aims = self._aims(run, lifted)
             # Keep every linearisation, so a soft-min that switches waypoints between iterates keeps the
             # earlier ones satisfied.
-            a, b = self._cut_row(at_y, view(y), lifted, aims, recovering)
+            a, b = self._cut_row(at_y, lifted, aims, recovering, all_recovering)
             if ahead is not None:  # aᵀP(y') ≥ b in y': (scale·a)ᵀy' ≥ b − aᵀshift
                 a, b = a * ahead[1], b - (a * ahead[0]).flatten(1).sum(1)
-            if bool(passing.any()):  # the row 0 ≥ −1 (always met) for the samples passing through
+            if any_passing:  # the row 0 ≥ −1 (always met) for the samples passing through
                 a, b = a * (~passing)[:, None, None], torch.where(passing, -1.0, b)
             t0 = time.perf_counter()
             cuts.add(a, b)
@@ -464,8 +484,8 @@ class CBFFM(SamplerCallback):
             solve_s += time.perf_counter() - t0
             run.cuts += 1
             y = result.y
-            at_y = self._timed_waypoints(run, view(y), kin)  # the new iterate's level, and its row if a cut follows
-            level_y, exact_y = self._level(at_y[0], recovering)
+            at_y = linearised(y)  # the new iterate's level, and its row if a cut follows
+            level_y, exact_y = self._level(at_y[1], recovering, all_recovering)
         if result is None:  # no cut was needed
             result = free if free is not None else project_halfspace(y0, torch.zeros_like(y0), torch.full_like(h, -1.0))
         if ctx.robot_state is not None and bool((level_y < target).any()):
@@ -476,29 +496,31 @@ class CBFFM(SamplerCallback):
         return result, y, torch.relu(target - level_y), solve_s
 
     def _aims(self, run: _Run, lifted: torch.Tensor) -> torch.Tensor:
-        """``lifted`` in each barrier's distance form (B, m); a run's constant target (the margin) once."""
+        """``lifted`` in each barrier's distance form (B, m, 1); a run's constant target (the margin) once."""
         if run.aims is None or not torch.equal(run.aims[0], lifted):
-            run.aims = lifted, torch.stack([bar.distance(lifted)[0] for bar in self.barriers], -1)
+            run.aims = lifted, torch.stack([bar.distance(lifted)[0] for bar in self.barriers], -1).unsqueeze(-1)
         return run.aims[1]
 
-    def _cut_row(self, at_y: tuple[torch.Tensor, torch.Tensor], y: torch.Tensor, lifted: torch.Tensor,
-                 aims: torch.Tensor | None, recovering: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The cutting plane aᵀy' ≥ b at the iterate y (``at_y``: its per-waypoint values and gradients) that asks
+    def _cut_row(self, at_y: tuple[torch.Tensor, torch.Tensor, torch.Tensor], lifted: torch.Tensor,
+                 aims: torch.Tensor | None, recovering: torch.Tensor,
+                 all_recovering: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        """The cutting plane aᵀy' ≥ b at the iterate y (``at_y``: y, its per-waypoint values and gradients) that asks
         its level for ``lifted``: the soft-min h linearised (``eq_log_exp``, ``eq_log_exp_deriv``), or for
         ``recovering`` chunks :meth:`_recovery_row` (``aims``: ``lifted`` in each barrier's distance form)."""
-        if bool(recovering.all()):
-            return self._recovery_row(*at_y, y, aims)
-        h_y, g_y = chunk_barrier_by_barrier(*at_y, self.kappa)
+        y, hs, gs = at_y
+        if all_recovering:
+            return self._recovery_row(hs, gs, y, aims)
+        h_y, g_y = chunk_barrier_by_barrier(hs, gs, self.kappa)
         a, b = g_y, lifted - h_y + (g_y * y).flatten(1).sum(1)
-        if bool(recovering.any()):
-            a_r, b_r = self._recovery_row(*at_y, y, aims)
+        if aims is not None:  # some chunks recover
+            a_r, b_r = self._recovery_row(hs, gs, y, aims)
             a, b = torch.where(recovering[:, None, None], a_r, a), torch.where(recovering, b_r, b)
         return a, b
 
     def _recovery_row(self, hs: torch.Tensor, gs: torch.Tensor, y: torch.Tensor,
                       aims: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """A recovering chunk's cut: every waypoint's h_ij ≥ t, i.e. every margin g_ij = φ_j(h_ij) − φ_j(t) ≥ 0
-        in barrier j's distance form φ_j (:meth:`Barrier.distance`: increasing, the same sets; ``aims`` (B, m):
+        in barrier j's distance form φ_j (:meth:`Barrier.distance`: increasing, the same sets; ``aims`` (B, m, 1):
         φ_j(t)), linearised as min g + aᵀ(y' − y) ≥ 0 with a the soft-min's gradient of g (``eq_log_exp_deriv``:
         Σ_j λ_ij φ_j'(h_ij) ∇h_ij with weights λ = softmax(−κg)).
 
@@ -509,11 +531,12 @@ class CBFFM(SamplerCallback):
         scale ∇h has at the boundary (φ'(0) = 1, so κ keeps its meaning) and points across the plan: the plan
         detours as a whole.
         """
-        phis, slopes = zip(*(bar.distance(hs[:, j]) for j, bar in enumerate(self.barriers)), strict=True)
-        g = torch.stack(phis, 1) - aims[:, :, None]  # (B, m, H), barrier after barrier as hs and gs
-        weights = torch.softmax(g.flatten(1) * -self.kappa, dim=1).view_as(g) * torch.stack(slopes, 1)
-        a = (weights[..., None] * gs).sum(1)
-        return a, (a.flatten(1) * y.flatten(1)).sum(1) - g.flatten(1).amin(1)
+        phis, slopes = zip(*(bar.distance(h) for bar, h in zip(self.barriers, hs.unbind(1), strict=True)), strict=True)
+        g = torch.stack(phis, 1) - aims  # (B, m, H), barrier after barrier as hs and gs
+        flat = g.flatten(1)
+        weights = torch.softmax(flat * -self.kappa, dim=1).view_as(g) * torch.stack(slopes, 1)
+        a = (weights.unsqueeze(-1) * gs).sum(1)
+        return a, (a * y).flatten(1).sum(1) - flat.amin(1)
 
     def _exact_min(self, run: _Run, q: torch.Tensor, kin: Kinematics) -> torch.Tensor:
         """The exact minimum over waypoints and barriers (B,): what the executed chunk must keep ≥ 0."""
@@ -601,6 +624,8 @@ class CBFFM(SamplerCallback):
         tau_s = run.first_active * ctx.dtau
         start_level = run.h_start - run.decay * tau_s
         k_active = run.active_steps
+        statuses = torch.stack(run.statuses) if run.statuses else run.zero[None].long()  # the closed form never relaxes
+        unmet = (torch.stack(run.residuals) > 0).sum(0) if run.residuals else torch.zeros_like(statuses[0])
         ctx.trace.summary.update(
             {
                 "h_start": run.h_start,
@@ -612,10 +637,10 @@ class CBFFM(SamplerCallback):
                 "discrete_bound": start_level * (1.0 - self.alpha * ctx.dtau) ** k_active
                 if self.alpha * ctx.dtau < 1
                 else torch.full_like(h_end, float("nan")),
-                "cbf_relaxed_steps": run.relaxed,
-                "cbf_singular_steps": run.singular,
+                "cbf_relaxed_steps": (statuses == RELAXED).sum(0),
+                "cbf_singular_steps": (statuses == SINGULAR).sum(0),
                 "cbf_braked_steps": run.braked,
-                "cbf_unmet_steps": run.unmet,
+                "cbf_unmet_steps": unmet,
                 "cbf_certified": torch.zeros_like(h_end, dtype=torch.bool) if run.exact_last is None
                 else run.exact_last >= 0,
                 "cbf_condition": self.condition,
@@ -642,14 +667,14 @@ class _Run:
     h_start: torch.Tensor | None = None  # h of the noise (B,)
     h_tau_s: torch.Tensor | None = None
     decay: torch.Tensor = None  # empirical worst-case decay rate M of h before τ_s (Theorem 3)
-    relaxed: torch.Tensor = None
-    singular: torch.Tensor = None
+    statuses: list[torch.Tensor] = field(default_factory=list)  # each active step's QP status (B,)
+    residuals: list[torch.Tensor] = field(default_factory=list)  # each discrete step's unmet target (B,)
     braked: torch.Tensor = None
-    unmet: torch.Tensor = None
     h_hold: tuple[torch.Tensor, torch.Tensor] | None = None  # soft-min and exact level of the chunk holding the state
-    aims: tuple[torch.Tensor, torch.Tensor] | None = None  # the last cut target and its distance forms
+    aims: tuple[torch.Tensor, torch.Tensor] | None = None  # the last cut target and its distance forms (B, m, 1)
     exact_last: torch.Tensor | None = None  # exact min over waypoints and barriers of the returned chunk
-    recovering: torch.Tensor = None  # (B,) chunks held to the exact-minimum climb (discrete condition)
+    recovering: torch.Tensor = None  # (B,) chunks held on their prediction at the margin (discrete condition)
+    held: bool = False  # whether every chunk is recovering
     active_steps: int = 0
     warm: tuple | None = None  # the QP's last active set
     qp: ChunkQP | None = None  # this step's QP: with the box at the last step, without it before
@@ -660,8 +685,7 @@ class _Run:
     def __post_init__(self) -> None:
         self.decay = self.zero
         self.inactive = torch.zeros_like(self.zero, dtype=torch.bool)
-        self.relaxed = torch.zeros_like(self.zero, dtype=torch.long)
-        self.singular, self.braked, self.unmet = (torch.zeros_like(self.relaxed) for _ in range(3))
+        self.braked = torch.zeros_like(self.zero, dtype=torch.long)
         self.recovering = torch.zeros_like(self.zero, dtype=torch.bool)
 
     def settle(self, h_before: torch.Tensor, h_tau_s: torch.Tensor | None, trace: SampleTrace, dtau: float) -> None:
