@@ -7,7 +7,7 @@ from collections.abc import Sequence
 
 import torch
 
-from barrierflow.plugins.barriers.base import Barrier, as_param, per_waypoint, sum_last
+from barrierflow.plugins.barriers.base import Barrier, as_param, sum_last
 
 
 class SphereBarrier(Barrier):
@@ -53,7 +53,7 @@ class SphereBarrier(Barrier):
         return 2.0 * self.radius * (d - self.radius), self.radius / d.clamp_min(1e-12 * self.radius)
 
     def _offset(self, p: torch.Tensor) -> torch.Tensor:
-        c = per_waypoint(self.center, p, 1)
+        c = self._point(self.center, p)
         if c.shape[-1] != p.shape[-1]:
             raise ValueError(
                 f"SphereBarrier: center has {c.shape[-1]} components, the frame position has {p.shape[-1]}"

@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 import torch
 
-from barrierflow.plugins.barriers.base import Barrier, as_param, per_waypoint, sum_last
+from barrierflow.plugins.barriers.base import Barrier, as_param, sum_last
 
 
 class SuperellipseBarrier(Barrier):
@@ -51,7 +51,7 @@ class SuperellipseBarrier(Barrier):
         return self.order * (root - 1.0), root / s.clamp_min(1e-300)
 
     def _scaled(self, p: torch.Tensor) -> torch.Tensor:
-        c = per_waypoint(self.center, p, 1)
+        c = self._point(self.center, p)
         if c.shape[-1] != p.shape[-1]:
             raise ValueError(
                 f"SuperellipseBarrier: center has {c.shape[-1]} components, the frame position has {p.shape[-1]}"
