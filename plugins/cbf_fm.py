@@ -16,7 +16,7 @@ from barrierflow.flow import SamplerCallback, StepContext
 from barrierflow.flow.trace import SampleTrace
 from barrierflow.kinematics import Kinematics
 from barrierflow.plugins.aggregate import chunk_barrier, chunk_barrier_by_barrier, chunk_barrier_value
-from barrierflow.plugins.barriers.base import Barrier
+from barrierflow.plugins.barriers.base import Barrier, Barriers
 from barrierflow.plugins.qp import RELAXED, SINGULAR, ChunkQP, project_halfspace
 from barrierflow.plugins.terms import Smoothing, VelocityBox
 
@@ -113,6 +113,7 @@ class CBFFM(SamplerCallback):
         if any(isinstance(i, bool) or not isinstance(i, numbers.Integral) for i in pinned):
             raise ValueError(f"CBFFM(pinned={list(pinned)!r}): expected waypoint indices")
         self.barriers = barriers
+        self._barriers = Barriers(barriers)  # every barrier at once, barrier after barrier (fused where it can)
         self.kinematics = kinematics
         self.alpha = float(alpha)
         self.kappa = float(kappa)
@@ -198,8 +199,7 @@ class CBFFM(SamplerCallback):
         """Every barrier's values (B, m, H) and gradients (B, m, H, n), barrier after barrier (blocks, not the
         per-waypoint interleaving of :meth:`waypoint_h_and_grad`, whose copies cost more than the values)."""
         t0 = time.perf_counter()
-        hs, gs = zip(*(bar.evaluate(q, kin) for bar in self.barriers), strict=True)
-        out = torch.stack(hs, 1), torch.stack(gs, 1)
+        out = self._barriers.evaluate(q, kin)
         run.kin_s += time.perf_counter() - t0
         return out
 
@@ -215,7 +215,7 @@ class CBFFM(SamplerCallback):
     def _values(self, q: torch.Tensor, kin: Kinematics) -> torch.Tensor:
         """Every barrier's values at every waypoint (B, m·H), barrier after barrier: what a soft-min or the
         exact minimum over waypoints and barriers needs, without interleaving them per waypoint."""
-        return torch.cat([bar.value(q, kin) for bar in self.barriers], 1)
+        return self._barriers.values(q, kin).flatten(1)
 
     def _certified_level(self, run: _Run, q: torch.Tensor, kin: Kinematics, recovering: torch.Tensor) -> torch.Tensor:
         """What a discrete step certifies (B,): the exact minimum m for ``recovering`` chunks, else h."""

@@ -98,6 +98,16 @@ class Barrier(ABC):
         self._kept_point = param, key, dense
         return dense
 
+    def _centred(self) -> tuple[torch.Tensor, float] | None:
+        """(c, offset) for a barrier h = Σ_axes t(p − c) − offset about a static centre c (d,), which
+        :class:`Barriers` evaluates fused with others (:meth:`_centre_terms` gives t); None (the default): not."""
+        return None
+
+    def _centre_terms(self, diff: torch.Tensor, terms: torch.Tensor, grad: torch.Tensor | None) -> None:
+        """For a :meth:`_centred` barrier: the terms t(p − c) of ``diff`` = p − c (B, H, d) into ``terms`` and, unless
+        None, ∂h/∂p into ``grad`` (the arithmetic of :meth:`h_task`: the same values)."""
+        raise NotImplementedError
+
     def h_value(self, p: torch.Tensor) -> torch.Tensor:
         """``h`` (B, H) alone for positions ``p`` (B, H, d); subclasses may skip the gradient."""
         return self.h_task(p)[0]
@@ -114,3 +124,65 @@ class Barrier(ABC):
         obstacle (CBF-FM linearises it for chunks that must climb out). The default is h itself, for
         barriers whose gradient has no such zero (a wall's is its unit normal)."""
         return h, torch.ones_like(h)
+
+
+class Barriers:
+    """Several barriers evaluated together, barrier after barrier: values (B, m, H) and gradients (B, m, H, n).
+
+    When every barrier is :meth:`~Barrier._centred` (spheres, superellipses) on a point robot, one subtraction,
+    one sum over the axes and one offset serve them all, written into blocks instead of stacked: the same values
+    as barrier by barrier, with fewer operations (whose overhead dominates at a chunk's few hundred waypoints).
+    """
+
+    def __init__(self, barriers: Sequence[Barrier]) -> None:
+        self.barriers = list(barriers)
+        self._kept: tuple | None = None  # (centres as given, key, (m, H, d) centres, (m, 1) offsets)
+
+    def values(self, q: torch.Tensor, kinematics: Kinematics) -> torch.Tensor:
+        """Per-waypoint values (B, m, H) of chunks ``q`` (B, H, n)."""
+        fused = self._fused(q, kinematics, grad=False)
+        if fused is not None:
+            return fused[0]
+        return torch.stack([bar.value(q, kinematics) for bar in self.barriers], 1)
+
+    def evaluate(self, q: torch.Tensor, kinematics: Kinematics) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-waypoint values (B, m, H) and gradients ∇_q h (B, m, H, n) of chunks ``q`` (B, H, n)."""
+        fused = self._fused(q, kinematics, grad=True)
+        if fused is not None:
+            return fused
+        hs, gs = zip(*(bar.evaluate(q, kinematics) for bar in self.barriers), strict=True)
+        return torch.stack(hs, 1), torch.stack(gs, 1)
+
+    def _fused(self, q: torch.Tensor, kinematics: Kinematics, grad: bool) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """The fused evaluation, or None where it does not apply (then barrier by barrier)."""
+        if type(kinematics) is not PointKinematics or q.dim() != 3 or q.requires_grad:
+            return None
+        kept = self._constants(q)
+        if kept is None:
+            return None
+        for bar in self.barriers:
+            kinematics.position(q, bar.frame)  # the frame's and the chunk's checks
+        diff = q.unsqueeze(1) - kept[2]  # (B, m, H, d)
+        terms = torch.empty_like(diff)
+        g = torch.empty_like(diff) if grad else None
+        for j, bar in enumerate(self.barriers):
+            bar._centre_terms(diff[:, j], terms[:, j], None if g is None else g[:, j])
+        return torch.sub(sum_last(terms), kept[3]), g
+
+    def _constants(self, q: torch.Tensor) -> tuple | None:
+        """The stacked centres (m, H, d) and offsets (m, 1), kept while the centres (and their versions), H, dtype
+        and device stay; None unless every barrier is centred with a (d,) centre of q's dimension."""
+        centred = [bar._centred() for bar in self.barriers]
+        if any(c is None or c[0].dim() != 1 or c[0].shape[0] != q.shape[-1] or c[0].requires_grad
+               or c[0].is_inference() for c in centred):
+            return None
+        centres = tuple(c[0] for c in centred)
+        key = (tuple(c._version for c in centres), tuple(c[1] for c in centred), q.shape[1], q.dtype, q.device)
+        kept = self._kept
+        if kept is not None and kept[1] == key and all(a is b for a, b in zip(kept[0], centres, strict=True)):
+            return kept
+        with torch.inference_mode(False):  # normal tensors: usable under autograd and inference mode alike
+            stacked = torch.stack([c.to(q).expand(q.shape[1], -1) for c in centres])
+            offsets = torch.tensor([[c[1]] for c in centred], dtype=q.dtype, device=q.device)
+        self._kept = centres, key, stacked, offsets
+        return self._kept

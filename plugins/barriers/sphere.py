@@ -45,6 +45,14 @@ class SphereBarrier(Barrier):
         diff = self._offset(p)
         return sum_last(diff * diff) - self.radius**2
 
+    def _centred(self) -> tuple[torch.Tensor, float]:
+        return self.center, self.radius**2
+
+    def _centre_terms(self, diff: torch.Tensor, terms: torch.Tensor, grad: torch.Tensor | None) -> None:
+        torch.mul(diff, diff, out=terms)
+        if grad is not None:
+            torch.mul(diff, 2.0, out=grad)
+
     def distance(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The signed distance in h's units at the surface, 2r(‖p − c‖ − r) = 2r(√(h + r²) − r), and its
         slope r/‖p − c‖: the gradient 2r(p − c)/‖p − c‖ has norm 2r where 2(p − c) vanishes, towards the

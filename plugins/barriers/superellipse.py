@@ -42,6 +42,16 @@ class SuperellipseBarrier(Barrier):
         d = self._scaled(p)
         return sum_last(d ** (self.order - 1) * d) - 1.0
 
+    def _centred(self) -> tuple[torch.Tensor, float]:
+        return self.center, 1.0
+
+    def _centre_terms(self, diff: torch.Tensor, terms: torch.Tensor, grad: torch.Tensor | None) -> None:
+        d = diff if self.radius == 1.0 else diff / self.radius
+        d_last = d ** (self.order - 1)
+        torch.mul(d_last, d, out=terms)
+        if grad is not None:
+            torch.mul(d_last, self.order / self.radius, out=grad)
+
     def distance(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """k(‖(p − c)/r‖_k − 1) = k((h + 1)^{1/k} − 1) for order k (h's units at the surface) and its slope:
         the gradient has norm between k^{1/2 + 1/k}/r and k/r everywhere but the centre, where

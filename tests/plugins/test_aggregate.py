@@ -58,3 +58,24 @@ def test_barrier_values_alone_equal_the_values_with_gradients():
         h, grad = bar.evaluate(q, kin)
         assert torch.equal(bar.value(q, kin), h)
         assert torch.equal(grad, bar.h_task(q)[1])
+
+
+def test_barriers_fused_equal_barrier_by_barrier():
+    """:class:`Barriers` fuses centred barriers (spheres, superellipses) on a point robot into one subtraction and
+    one sum: bit-identical to evaluating them one by one, batched or not; a wall or a moving centre falls back."""
+    from barrierflow.plugins.barriers.base import Barriers
+    from barrierflow.plugins.barriers.superellipse import SuperellipseBarrier
+
+    kin = PointKinematics(2)
+    q = torch.randn(3, 7, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(1)) * 2
+    moving = torch.stack([torch.linspace(0, 1, 7), torch.zeros(7)], -1)
+    sets = ([SphereBarrier([0.5, 0.2], 0.7), SuperellipseBarrier([0.1, 0.4], 4, 0.8), SuperellipseBarrier([1, 0], 2)],
+            [SphereBarrier([0.5, 0.2], 0.7), WallBarrier([1.0, -2.0], 0.3)], [SphereBarrier(moving, 0.5)])
+    for barriers in sets:
+        fused = Barriers(barriers)
+        for chunk in (q, q[:1]):
+            hs, gs = fused.evaluate(chunk, kin)
+            assert torch.equal(hs, torch.stack([bar.value(chunk, kin) for bar in barriers], 1))
+            assert torch.equal(gs, torch.stack([bar.evaluate(chunk, kin)[1] for bar in barriers], 1))
+            assert torch.equal(fused.values(chunk, kin), hs)
+        assert (fused._kept is not None) == (barriers is sets[0])  # fused where every barrier is centred
