@@ -188,7 +188,8 @@ class ChunkQP:
         lo, hi = self._bounds(n, H, anchored)
 
         singular = (e * e).sum((2, 3)) * row_norm**2 < 1e-20  # (B, m), in the rows' own units
-        relaxed = self._infeasible(e, lo, hi, b_w) & ~singular
+        infeasible = self._infeasible(e, lo, hi, b_w) & ~singular
+        relaxed = infeasible
         soft_weight = 1.0 / self.relax_weight
 
         tol = self.tol * (1.0 + float(np.abs(c).max()))
@@ -228,7 +229,8 @@ class ChunkQP:
             # A row stiffer than its slack (S_rr < 1/ρ) can only be met by moving far along
             # directions it barely sees: treat it as incompatible with the box.
             use = bar & nonsingular
-            relaxed |= use & (stiff < soft_weight)
+            # (for the bounds held now: a row the held bounds leave no free direction is met again once they move)
+            relaxed = infeasible | (use & (stiff < soft_weight))
             reg = np.where(relaxed, soft_weight, 1e-13 * stiff)
             rows_exact = m > 1 and (iteration > self.pdas_iters or primal)
             if m == 1:

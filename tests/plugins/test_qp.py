@@ -215,6 +215,35 @@ def test_cut_rows_under_a_box_take_the_box_free_solve_where_no_bound_binds(B, an
     assert torch.allclose(free.y, box.y, rtol=0, atol=1e-9)
 
 
+def test_a_row_the_held_bounds_block_is_not_relaxed_once_they_move():
+    """A cold box solve first holds every bound the unconstrained optimum violates: an anchored chunk 3x faster than
+    the box has all its velocities held, a row's Schur entry is then ~0 (< 1/rho) and the row was flagged RELAXED for
+    the rest of the solve, which ended 9e-5 off proxsuite's optimum of the feasible QP (and OPTIMAL or RELAXED by the
+    start and the batch it was solved in). The flag follows the bounds held: OPTIMAL at the reference, cold and warm."""
+    B, H, n, m, dtau, dt, lam, vmax = 3, 10, 3, 3, 0.2, 1 / 30, 30.0, 1.0
+    rng = np.random.default_rng(3 + B + 10)
+    speed = np.full((B, 1, 1), 0.1 * vmax * dt)
+    speed[0] = 3.0 * vmax * dt
+    y0 = np.cumsum(np.ones((B, H, n)) * speed + rng.normal(size=(B, H, n)) * 0.01 * vmax * dt, 1)
+    start = y0[:, 0] - speed[:, 0]
+    qp = ChunkQP(dt=dt, smoothing=lam, smooth_correction=True, vmin=np.full(n, -vmax), vmax=np.full(n, vmax))
+    y0_t, start_t = torch.tensor(y0[:1]), torch.tensor(start[:1])
+    base = qp.solve(torch.tensor(y0), torch.zeros(B, H, n, dtype=torch.float64),
+                    torch.full((B,), -1.0, dtype=torch.float64), dtau, start=torch.tensor(start))
+    a, _ = _random_rows(rng, B, H, n, m + 1, y0)
+    b = (a * base.y.numpy()[:, None]).sum((2, 3)) + rng.uniform(0.001, 0.01, size=(B, m + 1))
+    warm = None
+    for r in range(m):
+        rows_a, rows_b = torch.tensor(a[:1, : r + 1]), torch.tensor(b[:1, : r + 1])
+        args = (y0_t, rows_a[:, 0] if r == 0 else rows_a, rows_b[:, 0] if r == 0 else rows_b, dtau)
+        ref = reference(y0[0], list(a[0, : r + 1]), list(b[0, : r + 1]), dtau, dt, lam, np.full(n, -vmax),
+                        np.full(n, vmax), start[0], correction=True)
+        for res in (qp.solve(*args, start=start_t), qp.solve(*args, start=start_t, warm_start=warm)):
+            assert res.status.tolist() == [OPTIMAL]
+            assert np.abs(res.y[0].numpy() - ref).max() < 1e-9
+        warm = res.warm_start()
+
+
 def test_cut_rows_chunk_smoothing_at_maze_size_matches_the_dense_solve():
     """The Maze2D setting (H = 384, 2 dims, the paper's λ‖Dy‖² with λ = 3000, Δτ = 1/16), with more
     rows than CutRows first stores (10 > 8): banded and dense solves agree."""
