@@ -38,9 +38,9 @@ safety:
     # default): a detour ramps up from where the arm is instead of shifting the whole chunk. Closed loop, CBF-FM,
     # seeds 1000-1199, --batch 10: anchored 196/200 success, unanchored 196/200, both 200/200 safe (the 44/50 vs
     # 48/50 measured on seeds 1000-1049 was within what 50 episodes move)
-    # optional from-state speed limit (tested in tests/plugins/test_recipe_safety.py); measured in closed loop
-    # (CBF-FM, seeds 1000-1099) it froze the arm at the wall on the return swing: 100 % safe, 0 % success; it needs
-    # `recovery: finite_time` (50/50 safe, 48/50 success on seeds 1000-1049; README, "The from-state velocity box"):
+    # optional from-state speed limit (tested in tests/plugins/test_recipe_safety.py); closed loop, CBF-FM, seeds
+    # 1000-1049, --batch 10: 50/50 safe, 49/50 success with the default `recovery: finite_time`; without recovery
+    # the arm freezes at the wall, with or without the box (README, "Recovery holds the prediction"):
     # arm: the expert data's largest lead over the measured state is 6.5 rad/s (tracked within 0.13 rad); the
     # gripper moves no frame and closes past a held can, so it gets the full range per step
     #   - {type: velocity_box, vmin: [-7.0, -7.0, -7.0, -7.0, -30.0], vmax: [7.0, 7.0, 7.0, 7.0, 30.0], dt: 0.0333333, from_state: true}
