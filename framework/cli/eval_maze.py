@@ -47,7 +47,7 @@ def run_maze(args: argparse.Namespace, recipe, checkpoint: Path | None, out: Pat
 
     recipe = from_dict(Recipe, apply_overrides(to_dict(recipe), args.overrides))
     section = recipe.eval
-    checkpoint = checkpoint or Path(section.get("checkpoint", "checkpoints/maze2d"))
+    checkpoint = checkpoint or shipped_planner(Path(section.get("checkpoint", "checkpoints/maze2d")), args.run)
     modes = list(args.modes or section.get("modes") or MAZE_MODES)
     episodes = args.episodes if args.episodes is not None else int(section.get("episodes", 100))
     seed = args.seed if args.seed is not None else int(section.get("seed", 1000))
@@ -62,3 +62,14 @@ def run_maze(args: argparse.Namespace, recipe, checkpoint: Path | None, out: Pat
         print(format_table(result))
         print(f"results: {paths['results']}\nfigure: {paths['figure']}\nreport: {paths['report']}")
     return 0
+
+
+def shipped_planner(rel: Path, target: str) -> Path:
+    """The recipe's planner checkpoint: a relative path is looked up in the current directory, then in the
+    project the recipe file belongs to and in barrierflow's own (as the arm recipes' checkpoints are)."""
+    from barrierflow.config.recipe import RECIPES_DIR, recipe_path
+
+    if rel.is_absolute():
+        return rel
+    roots = [Path.cwd(), recipe_path(target).resolve().parent.parent, RECIPES_DIR.parent]
+    return next((root / rel for root in dict.fromkeys(roots) if (root / rel).exists()), rel)

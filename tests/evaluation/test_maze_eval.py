@@ -249,3 +249,18 @@ def test_recipe_cbf_fm_holds_a_recovering_plans_prediction_at_the_margin():
         if k == recovering[0]:
             assert min(float(bar.value(q, kin).min()) for bar in barriers) < 0
     assert bool(trace.summary["cbf_certified"].all())
+
+
+def test_the_recipe_finds_its_shipped_planner_from_any_directory(tmp_path, monkeypatch, capsys):
+    """`barrierflow eval path/to/recipes/maze2d.yaml` run outside the project evaluates the planner shipped next
+    to the recipe (its relative `eval.checkpoint` is looked up in the recipe's project, as the arm recipes'
+    checkpoints are), instead of failing on `checkpoints/maze2d` relative to the current directory."""
+    from barrierflow.config.recipe import recipe_path
+
+    recipe = recipe_path("maze2d").resolve()
+    monkeypatch.chdir(tmp_path)
+    code = main(["eval", str(recipe), "--modes", "none", "--episodes", "1", "--set", "policy.num_steps=16",
+                 "--out", str(tmp_path / "out"), "--json", "--no-progress"])
+    assert code == 0
+    assert json.loads(capsys.readouterr().out)["trials"] == 1
+    assert (tmp_path / "out" / "results.json").is_file()
