@@ -17,7 +17,7 @@ from barrierflow.flow.trace import SampleTrace
 from barrierflow.kinematics import Kinematics
 from barrierflow.plugins.aggregate import chunk_barrier, chunk_barrier_by_barrier, chunk_barrier_value
 from barrierflow.plugins.barriers.base import Barrier, Barriers
-from barrierflow.plugins.qp import RELAXED, SINGULAR, ChunkQP, project_halfspace
+from barrierflow.plugins.qp import OPTIMAL, RELAXED, SINGULAR, ChunkQP, QPResult, project_halfspace
 from barrierflow.plugins.terms import Smoothing, VelocityBox
 
 MAX_KAPPA = 1e12  #: largest LSE sharpness κ (``eq_log_exp``) whose κ·h stays finite for any sane barrier value
@@ -320,10 +320,13 @@ class CBFFM(SamplerCallback):
                 exact[-1] if self._hold_ahead else None, solve_s, any_passing)
         run.statuses.append(result.status)  # counted at the end (on_sample_end)
         closed_form = run.qp is None and self.condition == "continuous"  # eq_qp_sol: y = y0 + μa
-        delta_phys = (y - y0) / ctx.dtau
         ctx.trace.log("h", h)
-        mu = result.mu if result.mu.dim() == 1 else result.mu.sum(1)
-        moved = mu > 0 if closed_form else (mu > 0) | (delta_phys.flatten(1).abs().amax(1) > 0)
+        if y is y0 and result.mu is run.zero:  # no cut, brake or solve moved y0: δ = 0 (the same values, fewer ops)
+            delta_phys, moved = torch.zeros_like(y0), run.inactive
+        else:
+            delta_phys = (y - y0) / ctx.dtau
+            mu = result.mu if result.mu.dim() == 1 else result.mu.sum(1)
+            moved = mu > 0 if closed_form else (mu > 0) | (delta_phys.flatten(1).abs().amax(1) > 0)
         ctx.trace.log("active", moved)
         ctx.trace.log("qp_status", result.status)
         ctx.trace.log("solve_ms", solve_s * 1e3)
@@ -391,7 +394,8 @@ class CBFFM(SamplerCallback):
         cuts = (run.qp or self._cut_qp).rows(y0, dtau, start=start, warm_start=run.warm, pinned=self.pinned,
                                               centre=centre)
         free = None
-        if (self.smoothing is None or self.smoothing.of == "correction") and bool(self._in_box(run, y0, start).all()):
+        if (self.smoothing is None or self.smoothing.of == "correction") and (
+                not run.boxed or bool(self._in_box(run, y0, start).all())):
             base = y0  # the terms-only QP's solution is y0 itself: no solve
         else:
             free = cuts.terms_only()
@@ -442,9 +446,6 @@ class CBFFM(SamplerCallback):
             if run.h_hold is None:
                 run.h_hold = self._timed_levels(run, start[:, None].expand_as(y0), kin)
             target = torch.minimum(target, torch.where(recovering, run.h_hold[1], run.h_hold[0]))
-        # Cuts aim a hair above the target: for a concave h the linearisation over-estimates
-        # h, and the small lift absorbs that once the iterates are close.
-        lifted = target + 1e-7 * (1 + (torch.where(passing, 0.0, target) if any_passing else target).abs())
         y, soft_y, exact_y = base_levels
         if ahead is not None:
             exact_y = base_ahead if all_recovering else torch.where(recovering, base_ahead, exact_y)
@@ -456,15 +457,19 @@ class CBFFM(SamplerCallback):
             return c, *self._timed_waypoints(run, c, kin)
 
         level_y = exact_y if all_recovering else torch.where(recovering, exact_y, soft_y)
-        result, at_y, aims = None, None, None
+        result, at_y, aims, lifted, met = None, None, None, None, False
         for _ in range(self.sqp_iters):
             unmet = level_y < target
             if not bool(unmet.any()):
-                break  # met
+                met = True
+                break
             if result is not None and bool((relaxed := result.status == RELAXED).any()) and bool(relaxed[unmet].all()):
                 break  # every unmet sample's cut is incompatible with the box: more cuts won't help
-            if at_y is None:  # the Jacobian only once a cut is needed
+            if at_y is None:  # the Jacobian and the cuts' aim only once a cut is needed
                 at_y = linearised(y)
+                # Cuts aim a hair above the target: for a concave h the linearisation over-estimates
+                # h, and the small lift absorbs that once the iterates are close.
+                lifted = target + 1e-7 * (1 + (torch.where(passing, 0.0, target) if any_passing else target).abs())
             if aims is None and any_recovering:  # the target in each barrier's distance form (B, m, 1)
                 aims = self._aims(run, lifted)
             # Keep every linearisation, so a soft-min that switches waypoints between iterates keeps the
@@ -486,9 +491,9 @@ class CBFFM(SamplerCallback):
             y = result.y
             at_y = linearised(y)  # the new iterate's level, and its row if a cut follows
             level_y, exact_y = self._level(at_y[1], recovering, all_recovering)
-        if result is None:  # no cut was needed
-            result = free if free is not None else project_halfspace(y0, torch.zeros_like(y0), torch.full_like(h, -1.0))
-        if ctx.robot_state is not None and bool((level_y < target).any()):
+        if result is None:  # no cut was needed: the terms-only solve, or y0 unmoved (eq_qp_sol with μ = 0)
+            result = free if free is not None else QPResult(y0, run.zero, run.optimal, run.zero, 0)
+        if ctx.robot_state is not None and not met and bool((level_y < target).any()):
             y, level_y = self._brake(run, y, level_y, target, ctx.robot_state.to(y), kin, recovering)
             exact_y = None
         if ctx.step == ctx.num_steps - 1:
@@ -552,10 +557,11 @@ class CBFFM(SamplerCallback):
         closer to the zone than ln(H)/κ), slow it down towards holding the state until every waypoint is safe
         (holding is)."""
         run.exact_last = self._exact_min(run, y, kin) if exact is None else exact
-        if state is None:
+        unsafe = run.exact_last < 0
+        if state is None or not bool(unsafe.any()):  # the state's level only where a waypoint is unsafe
             return y
         state = state.to(y)
-        bad = (run.exact_last < 0) & (self._exact_min(run, state[:, None], kin) >= 0)
+        bad = unsafe & (self._exact_min(run, state[:, None], kin) >= 0)
         if not bool(bad.any()):
             return y
         cand, exact, pick = self._slow_down(y, state, lambda c: self._exact_min(run, c, kin),
@@ -580,9 +586,8 @@ class CBFFM(SamplerCallback):
         return cand, values, ok.long().argmax(1)
 
     def _in_box(self, run: _Run, y: torch.Tensor, start: torch.Tensor | None) -> torch.Tensor:
-        """Per chunk (B,): whether its finite-difference velocities (from the state when anchored) are in the box."""
-        if not run.boxed:
-            return torch.ones(y.shape[0], dtype=torch.bool, device=y.device)
+        """Per chunk (B,): whether its finite-difference velocities (from the state when anchored) are in the box
+        (a step that bounds the iterate by the box)."""
         lo, hi = (b.to(y) for b in run.box_steps)
         steps = torch.diff(y if start is None else torch.cat([start[:, None], y], 1), dim=1)
         return ((steps >= lo) & (steps <= hi)).flatten(1).all(1)
@@ -670,6 +675,7 @@ class _Run:
     statuses: list[torch.Tensor] = field(default_factory=list)  # each active step's QP status (B,)
     residuals: list[torch.Tensor] = field(default_factory=list)  # each discrete step's unmet target (B,)
     braked: torch.Tensor = None
+    optimal: torch.Tensor = None  # (B,) OPTIMAL: the status of a step that needed no solve
     h_hold: tuple[torch.Tensor, torch.Tensor] | None = None  # soft-min and exact level of the chunk holding the state
     aims: tuple[torch.Tensor, torch.Tensor] | None = None  # the last cut target and its distance forms (B, m, 1)
     exact_last: torch.Tensor | None = None  # exact min over waypoints and barriers of the returned chunk
@@ -686,6 +692,7 @@ class _Run:
         self.decay = self.zero
         self.inactive = torch.zeros_like(self.zero, dtype=torch.bool)
         self.braked = torch.zeros_like(self.zero, dtype=torch.long)
+        self.optimal = torch.full_like(self.zero, OPTIMAL, dtype=torch.long)
         self.recovering = torch.zeros_like(self.zero, dtype=torch.bool)
 
     def settle(self, h_before: torch.Tensor, h_tau_s: torch.Tensor | None, trace: SampleTrace, dtau: float) -> None:

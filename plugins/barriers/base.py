@@ -143,6 +143,8 @@ class Barriers:
         fused = self._fused(q, kinematics, grad=False)
         if fused is not None:
             return fused[0]
+        if len(self.barriers) == 1:  # a view instead of a copy
+            return self.barriers[0].value(q, kinematics).unsqueeze(1)
         return torch.stack([bar.value(q, kinematics) for bar in self.barriers], 1)
 
     def evaluate(self, q: torch.Tensor, kinematics: Kinematics) -> tuple[torch.Tensor, torch.Tensor]:
