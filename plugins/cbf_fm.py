@@ -207,10 +207,13 @@ class CBFFM(SamplerCallback):
         """The chunk barrier h(z) (``eq_log_exp``) and the exact minimum over waypoints and barriers (B,),
         from one evaluation of the waypoints."""
         t0 = time.perf_counter()
-        values = self._values(q, kin)
-        out = chunk_barrier_value(values, self.kappa), values.amin(1)
+        out = self._levels(self._values(q, kin))
         run.kin_s += time.perf_counter() - t0
         return out
+
+    def _levels(self, values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The chunk barrier h(z) and the exact minimum (B,) of every barrier's values at every waypoint (B, m·H)."""
+        return chunk_barrier_value(values, self.kappa), values.amin(1)
 
     def _values(self, q: torch.Tensor, kin: Kinematics) -> torch.Tensor:
         """Every barrier's values at every waypoint (B, m·H), barrier after barrier: what a soft-min or the
@@ -294,7 +297,16 @@ class CBFFM(SamplerCallback):
             n_own = len(chunks)
             if run.pending:
                 chunks.insert(0, ctx.action_space.to_physical(torch.cat(run.pending)).to(torch.float64))
-            soft, exact = (x.view(-1, ctx.batch_size) for x in self._timed_levels(run, torch.cat(chunks), kin))
+            end = None
+            if ctx.step == ctx.num_steps - 1:  # the sampler's final chunk should this step move nothing (on_sample_end)
+                end = ctx.z + ctx.v * ctx.dtau
+                chunks.append(space.to_physical(end).to(torch.float64))
+            t1 = time.perf_counter()
+            values = self._values(torch.cat(chunks), kin)
+            if end is not None:
+                run.end, values = (end, values[-ctx.batch_size:]), values[:-ctx.batch_size]
+            soft, exact = (x.view(-1, ctx.batch_size) for x in self._levels(values))
+            run.kin_s += time.perf_counter() - t1
             k = soft.shape[0] - n_own  # the iterates before τ_s come first
             h = soft[k]
             self._settle(run, ctx, kin, h, soft[:k])
@@ -622,9 +634,12 @@ class CBFFM(SamplerCallback):
     def on_sample_end(self, ctx: StepContext) -> None:
         run = self._run(ctx)
         kin = self._kin(ctx)
-        q = ctx.action_space.to_physical(ctx.z).to(torch.float64)
-        values = self._values(q, kin)
-        h_end = chunk_barrier_value(values, self.kappa)
+        end = run.end
+        if end is not None and torch.equal(end[0], ctx.z) and torch.equal(end[0].signbit(), ctx.z.signbit()):
+            values = end[1]  # the final chunk is the one the last step evaluated (bit for bit)
+        else:
+            values = self._values(ctx.action_space.to_physical(ctx.z).to(torch.float64), kin)
+        h_end, min_h_end = self._levels(values)
         self._settle(run, ctx, kin, None)
         tau_s = run.first_active * ctx.dtau
         start_level = run.h_start - run.decay * tau_s
@@ -636,7 +651,7 @@ class CBFFM(SamplerCallback):
                 "h_start": run.h_start,
                 "h_tau_s": run.h_tau_s if run.h_tau_s is not None else h_end,
                 "h_end": h_end,
-                "min_h_end": values.amin(1),
+                "min_h_end": min_h_end,
                 "decay_M": run.decay,
                 "theorem3_bound": start_level * math.exp(-self.alpha * (1.0 - tau_s)),
                 "discrete_bound": start_level * (1.0 - self.alpha * ctx.dtau) ** k_active
@@ -679,6 +694,7 @@ class _Run:
     h_hold: tuple[torch.Tensor, torch.Tensor] | None = None  # soft-min and exact level of the chunk holding the state
     aims: tuple[torch.Tensor, torch.Tensor] | None = None  # the last cut target and its distance forms (B, m, 1)
     exact_last: torch.Tensor | None = None  # exact min over waypoints and barriers of the returned chunk
+    end: tuple[torch.Tensor, torch.Tensor] | None = None  # z + vΔτ at the last step and its values (B, m·H)
     recovering: torch.Tensor = None  # (B,) chunks held on their prediction at the margin (discrete condition)
     held: bool = False  # whether every chunk is recovering
     active_steps: int = 0

@@ -220,3 +220,24 @@ def test_recovery_lands_a_chunk_at_the_margin_not_beyond():
     m = wall.value(z, KIN).amin(1)
     assert (m >= 0).all() and (m <= 0.01).all(), (m.min(), m.max())
     assert (z - unfiltered).norm(dim=-1).mean() <= 0.005
+
+
+class Shift(SamplerCallback):
+    """Adds a constant velocity at the last step, after CBF-FM: the returned chunk is not z + vΔτ of that step."""
+
+    def on_velocity(self, ctx):
+        return torch.full_like(ctx.v, 0.05) if ctx.step == ctx.num_steps - 1 else None
+
+
+@pytest.mark.parametrize("shifted", [False, True])
+def test_end_levels_are_those_of_the_returned_chunk(shifted):
+    """h_end and min_h_end are the returned chunk's, whether the last step's own evaluation of z + vΔτ is that
+    chunk (a calm flow: nothing moves) or a later callback moved it."""
+    far = LINE + torch.tensor([0.0, 5.0], dtype=torch.float64)  # well clear of the sphere
+    z0 = torch.randn(4, H, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    cb = CBFFM(BARRIERS["sphere"], KIN, alpha=4.0, kappa=KAPPA, tau_s=TAU_S, condition="discrete")
+    callbacks = [cb, Shift()] if shifted else [cb]
+    z, trace = Sampler(lambda z, tau, c: (far - z) / (1 - tau.view(-1, 1, 1)), 5, callbacks=callbacks).sample(z0=z0)
+    assert not any(bool(s["active"].any()) for s in trace.steps)
+    torch.testing.assert_close(trace.summary["h_end"], chunk_h(z, "sphere"), rtol=0, atol=1e-12)
+    torch.testing.assert_close(trace.summary["min_h_end"], waypoint_h(z, "sphere").amin(1), rtol=0, atol=1e-12)
