@@ -65,11 +65,9 @@ def run_maze(args: argparse.Namespace, recipe, checkpoint: Path | None, out: Pat
 
 
 def shipped_planner(rel: Path, target: str) -> Path:
-    """The recipe's planner checkpoint: a relative path is looked up in the current directory, then in the
-    project the recipe file belongs to and in barrierflow's own (as the arm recipes' checkpoints are)."""
-    from barrierflow.config.recipe import RECIPES_DIR, recipe_path
+    """The recipe's planner checkpoint, looked up as the arm recipes' checkpoints are
+    (:func:`~barrierflow.evaluation.plan.checkpoint_candidates`); the path itself where none exists."""
+    from barrierflow.config.recipe import recipe_path
+    from barrierflow.evaluation.plan import checkpoint_candidates
 
-    if rel.is_absolute():
-        return rel
-    roots = [Path.cwd(), recipe_path(target).resolve().parent.parent, RECIPES_DIR.parent]
-    return next((root / rel for root in dict.fromkeys(roots) if (root / rel).exists()), rel)
+    return next((c for c in checkpoint_candidates(rel, recipe_path(target)) if c.exists()), rel)

@@ -34,14 +34,23 @@ def resolve_source(arg: str, overrides: list[str]) -> tuple[Recipe, Path, Recipe
     return recipe, checkpoint, trained, Path("runs") / recipe.name / "eval"
 
 
+def checkpoint_candidates(rel: Path, recipe_file: Path) -> list[Path]:
+    """Where a recipe's checkpoint path may lie: itself if absolute, else under the current directory, the
+    project the recipe file belongs to and barrierflow's own, in that order."""
+    from barrierflow.config.recipe import RECIPES_DIR
+
+    if rel.is_absolute():
+        return [rel]
+    roots = [Path.cwd(), recipe_file.resolve().parent.parent, RECIPES_DIR.parent]
+    return list(dict.fromkeys(root / rel for root in roots))
+
+
 def shipped_checkpoint(recipe: Any, recipe_file: Path) -> Path:
     """The checkpoint directory of a recipe: ``eval.checkpoint`` or ``checkpoints/<name>``."""
-    from barrierflow.config.recipe import RECIPES_DIR
     from barrierflow.training.checkpoint import latest_checkpoint
 
     rel = Path(recipe.eval.get("checkpoint") or Path("checkpoints") / recipe.name)
-    roots = [Path.cwd(), recipe_file.resolve().parent.parent, RECIPES_DIR.parent]
-    candidates = [rel] if rel.is_absolute() else list(dict.fromkeys(root / rel for root in roots))
+    candidates = checkpoint_candidates(rel, recipe_file)
     for candidate in candidates:
         if latest_checkpoint(candidate) is not None:
             return candidate
