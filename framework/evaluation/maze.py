@@ -93,6 +93,13 @@ def track_plan(world: Any, plan: np.ndarray, start: np.ndarray, goal: np.ndarray
     return False
 
 
+def interleaved_order(modes: list[str], k: int) -> list[str]:
+    """Trial ``k``'s order of the modes: every trial runs every mode, rotated by one a trial, so that load drift
+    on a shared machine and the cost of following another mode's plan fall on all modes alike."""
+    r = k % len(modes)
+    return [*modes[r:], *modes[:r]]
+
+
 def check_setup(settings: MazeSettings, barriers: list, policy: Any, steps: int) -> None:
     """Fail before any trial: obstacles outside the maze, start/goal in an obstacle or a wall,
     a horizon or step count the checkpoint was not validated with."""
@@ -154,7 +161,8 @@ def mode_callbacks(mode: str, recipe: Any, barriers: list, kin: Any) -> list:
 def evaluate_maze(
     recipe: Any, checkpoint: str | Path, modes: list[str], episodes: int, seed: int, progress: bool = True
 ) -> dict[str, Any]:
-    """Run every mode on trials ``seed … seed + episodes − 1``; returns rows and trials."""
+    """Run every mode on trials ``seed … seed + episodes − 1``, trial by trial (``interleaved_order``), so the
+    time ratios are measured side by side; returns rows and trials (grouped by mode, in seed order)."""
     from barrierflow.config.policy import policy_type
     from barrierflow.flow import Sampler
     from barrierflow.flow.inpaint import Inpaint
@@ -191,16 +199,16 @@ def evaluate_maze(
         bar = tqdm(total=episodes * len(modes), unit="plan", desc="maze2d", file=sys.stderr, dynamic_ncols=True)
     torch.set_grad_enabled(False)
     try:
-        for mode in modes:
-            # start and goal pinned before the safety callbacks too, so their QPs see the plan's true ends
-            pins = [Inpaint([0, H - 1]), *callbacks[mode], Inpaint([0, H - 1])]
-            sampler = Sampler(policy, steps, callbacks=pins, kinematics=kin)
-            for trial in range(seed, seed + episodes):
+        # start and goal pinned before the safety callbacks too, so their QPs see the plan's true ends
+        samplers = {m: Sampler(policy, steps, callbacks=[Inpaint([0, H - 1]), *callbacks[m], Inpaint([0, H - 1])],
+                               kinematics=kin) for m in modes}
+        for k, trial in enumerate(range(seed, seed + episodes)):
+            for mode in interleaved_order(modes, k):
                 gen = torch.Generator().manual_seed(trial)
                 z0 = torch.randn(1, *policy.chunk_shape, generator=gen)
                 z0[:, [0, -1]] = condition["pinned"]
                 t0 = time.perf_counter()
-                z, _ = sampler.sample(z0=z0, condition=condition)
+                z, _ = samplers[mode].sample(z0=z0, condition=condition)
                 seconds = time.perf_counter() - t0
                 plan = policy.action_space.to_physical(z.double())[0].numpy()
                 m = plan_metrics(plan, z[0].double().numpy(), barriers, settings.trap_jump, settings.accel_dt)
@@ -220,7 +228,7 @@ def evaluate_maze(
         "horizon": H,
         "seeds": [seed, seed + episodes - 1],
         "rows": [summarize_mode(mode, [t for t in trials if t.mode == mode], steps) for mode in modes],
-        "trial_results": trials,
+        "trial_results": [t for mode in modes for t in trials if t.mode == mode],
         "settings": settings,
         "barriers": barriers,
     }

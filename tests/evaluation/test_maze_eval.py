@@ -264,3 +264,20 @@ def test_the_recipe_finds_its_shipped_planner_from_any_directory(tmp_path, monke
     assert code == 0
     assert json.loads(capsys.readouterr().out)["trials"] == 1
     assert (tmp_path / "out" / "results.json").is_file()
+
+
+def test_interleaved_trials_give_each_mode_the_plans_it_gives_alone(tiny_run):
+    """Modes run trial by trial in rotated order (fair timing); a mode's plans must not depend on its company."""
+    from barrierflow.evaluation.maze import interleaved_order
+
+    modes = ["none", "cbf_fm", "safeflowmatcher"]
+    orders = [interleaved_order(modes, k) for k in range(3)]
+    assert all(sorted(o) == sorted(modes) for o in orders)
+    assert [o[0] for o in orders] == modes  # each mode leads once in len(modes) trials
+    recipe = load_recipe("maze2d", TINY)
+    together = evaluate_maze(recipe, tiny_run, modes, 3, 5, progress=False)["trial_results"]
+    alone = evaluate_maze(recipe, tiny_run, ["cbf_fm"], 3, 5, progress=False)["trial_results"]
+    mine = [t for t in together if t.mode == "cbf_fm"]
+    assert [t.seed for t in mine] == [5, 6, 7] == [t.seed for t in alone]
+    for a, b in zip(mine, alone, strict=True):
+        np.testing.assert_array_equal(a.plan, b.plan)
