@@ -208,7 +208,8 @@ def evaluate_maze(
                 z0 = torch.randn(1, *policy.chunk_shape, generator=gen)
                 z0[:, [0, -1]] = condition["pinned"]
                 t0 = time.perf_counter()
-                z, _ = samplers[mode].sample(z0=z0, condition=condition)
+                with torch.inference_mode():  # as in the arm rollouts (evaluation.rollout.plan_chunks)
+                    z, _ = samplers[mode].sample(z0=z0, condition=condition)
                 seconds = time.perf_counter() - t0
                 plan = policy.action_space.to_physical(z.double())[0].numpy()
                 m = plan_metrics(plan, z[0].double().numpy(), barriers, settings.trap_jump, settings.accel_dt)

@@ -148,7 +148,7 @@ def plan_chunks(
     observation = batch_observations([policy_observation(o, t) for o, t in zip(obs, tasks, strict=True)])
     state = observation[OBS_STATE].double()
     z0 = torch.cat([sampler.noise((1, *sampler.chunk_shape), g, torch.float32, torch.device("cpu")) for g in noise])
-    with torch.no_grad():
+    with torch.inference_mode():  # as LeRobot's own rollout; ~15 % less per-operation overhead than no_grad
         chunk, _ = sampler.sample(z0=z0, observation=observation, robot_state=state)
     return policy.action_space.to_physical(chunk.double())
 

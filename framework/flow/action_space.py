@@ -80,7 +80,8 @@ class ActionSpace:
     def _cast(self, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         key = (like.dtype, like.device)
         if key not in self._cache:
-            self._cache[key] = (self.scale.to(like), self.shift.to(like))
+            with torch.inference_mode(False):  # normal tensors: usable under autograd and inference mode alike
+                self._cache[key] = (self.scale.to(like), self.shift.to(like))
         return self._cache[key]
 
     def _check(self, x: torch.Tensor, name: str) -> None:

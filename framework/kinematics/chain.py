@@ -120,9 +120,10 @@ class ChainKinematics(Kinematics):
         key = (frame, q.dtype, q.device)
         if key not in self._by_dtype:
             columns = self._columns[frame]
-            index = torch.tensor(columns, dtype=torch.long, device=q.device)
-            to_action = torch.zeros(len(columns), self.dof, dtype=q.dtype, device=q.device)
-            to_action[torch.arange(len(columns)), index] = self._scale
+            with torch.inference_mode(False):  # normal tensors: usable under autograd and inference mode alike
+                index = torch.tensor(columns, dtype=torch.long, device=q.device)
+                to_action = torch.zeros(len(columns), self.dof, dtype=q.dtype, device=q.device)
+                to_action[torch.arange(len(columns)), index] = self._scale
             self._by_dtype[key] = (index, to_action)
         return self._by_dtype[key]
 

@@ -105,9 +105,10 @@ class PytorchKinematicsChain(Kinematics):
     def _chains(self, q: torch.Tensor) -> dict[str, pk.SerialChain]:
         key = (q.dtype, q.device)
         if key not in self._by_dtype:
-            self._by_dtype[key] = {
-                n: s.to(dtype=q.dtype, device=q.device) for n, s in self._serial.items()
-            }
+            with torch.inference_mode(False):  # normal tensors: usable under autograd and inference mode alike
+                self._by_dtype[key] = {
+                    n: s.to(dtype=q.dtype, device=q.device) for n, s in self._serial.items()
+                }
         return self._by_dtype[key]
 
     def _serial_q(self, q: torch.Tensor, frame: str) -> torch.Tensor:

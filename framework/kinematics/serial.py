@@ -123,10 +123,11 @@ class SerialChain:
     def _constants(self, like: torch.Tensor) -> _Constants:
         key = (like.dtype, like.device)
         if key not in self._by_dtype:
-            self._by_dtype[key] = _Constants(
-                *(torch.as_tensor(a, dtype=like.dtype, device=like.device) for a in self._arrays),
-                slide=torch.as_tensor(self._slide, device=like.device),
-            )
+            with torch.inference_mode(False):  # normal tensors: usable under autograd and inference mode alike
+                self._by_dtype[key] = _Constants(
+                    *(torch.as_tensor(a, dtype=like.dtype, device=like.device) for a in self._arrays),
+                    slide=torch.as_tensor(self._slide, device=like.device),
+                )
         return self._by_dtype[key]
 
     def _local(self, theta: torch.Tensor, c: _Constants) -> tuple[torch.Tensor, ...]:
