@@ -68,6 +68,8 @@ class CBFFM(SamplerCallback):
     chunks whose last iterate the discrete condition evaluated exactly at h ≥ 0 at every waypoint
     (slowed down towards holding a safe robot state where it was not);
     ``cbf_unmet_steps`` counts the steps whose target stayed unmet after the cuts and the brake.
+    A recovering chunk whose target half the ``sqp_iters`` cuts have not met gets rows for its
+    ``waypoint_rows`` lowest waypoints in every further cut (:meth:`_waypoint_rows`; 0: soft-min rows only).
     """
 
     kind = "callback"
@@ -86,6 +88,7 @@ class CBFFM(SamplerCallback):
         margin: float = 0.0,
         relax_weight: float = 1e8,
         pinned: Sequence[int] = (),
+        waypoint_rows: int = 8,
     ) -> None:
         barriers = [barriers] if isinstance(barriers, Barrier) else list(barriers)
         if not barriers:
@@ -108,6 +111,8 @@ class CBFFM(SamplerCallback):
             raise ValueError(f"CBFFM(recovery={recovery!r}): expected 'none' or 'finite_time'")
         if not isinstance(sqp_iters, int) or sqp_iters < 1:
             raise ValueError(f"CBFFM(sqp_iters={sqp_iters!r}): expected an integer >= 1")
+        if isinstance(waypoint_rows, bool) or not isinstance(waypoint_rows, int) or waypoint_rows < 0:
+            raise ValueError(f"CBFFM(waypoint_rows={waypoint_rows!r}): expected an integer >= 0")
         if not _finite_number(margin) or margin < 0:
             raise ValueError(f"CBFFM(margin={margin!r}): expected a number >= 0")
         if any(isinstance(i, bool) or not isinstance(i, numbers.Integral) for i in pinned):
@@ -120,6 +125,7 @@ class CBFFM(SamplerCallback):
         self.tau_s = float(tau_s)
         self.condition = condition
         self.sqp_iters = sqp_iters
+        self.waypoint_rows = waypoint_rows
         self.recovery = recovery
         self.margin = float(margin)
         self.smoothing, self.box = _split_terms(terms)
@@ -469,7 +475,7 @@ class CBFFM(SamplerCallback):
             return c, *self._timed_waypoints(run, c, kin)
 
         level_y = exact_y if all_recovering else torch.where(recovering, exact_y, soft_y)
-        result, at_y, aims, lifted, met = None, None, None, None, False
+        result, at_y, aims, lifted, met, given = None, None, None, None, False, None
         for _ in range(self.sqp_iters):
             unmet = level_y < target
             if not bool(unmet.any()):
@@ -493,6 +499,9 @@ class CBFFM(SamplerCallback):
                 a, b = a * (~passing)[:, None, None], torch.where(passing, -1.0, b)
             t0 = time.perf_counter()
             cuts.add(a, b)
+            if any_recovering and self.waypoint_rows and run.cuts >= self.sqp_iters // 2:
+                given = self._waypoint_rows(cuts, at_y, aims, recovering, ahead, passing if any_passing else None,
+                                            given)
             if run.qp is None and len(cuts) == 1 and not self.pinned:
                 result = project_halfspace(y0, a, b)  # one row, no terms: the closed form eq_qp_sol
             else:
@@ -511,6 +520,43 @@ class CBFFM(SamplerCallback):
         if ctx.step == ctx.num_steps - 1:
             y = self._brake_final(run, y, ctx.robot_state, kin, exact_y)
         return result, y, torch.relu(target - level_y), solve_s
+
+    def _waypoint_rows(self, cuts, at_y, aims, recovering, ahead, passing, given):
+        """Add rows for the ``waypoint_rows`` lowest waypoints of a recovering chunk below the target, each its own
+        condition g_ij + φ_j'(h_ij)∇h_ijᵀ(y'_i − y_i) ≥ 0 in the distance form (:meth:`_recovery_row`'s margins g): the
+        soft-min row lifts about one waypoint a cut when many lie at different depths, these lift them together.
+        A waypoint gets one such row a step (``given`` (B, m·H), returned updated): for a wall or a convex distance
+        on a point robot the row is exact or conservative, and a repeated one would make the rows' dual singular."""
+        y, hs, gs = at_y
+        phis, slopes = zip(*(bar.distance(h) for bar, h in zip(self.barriers, hs.unbind(1), strict=True)), strict=True)
+        g = (torch.stack(phis, 1) - aims).flatten(1)  # (B, m·H)
+        if given is None:
+            given = torch.zeros_like(g, dtype=torch.bool)
+        slope = torch.stack(slopes, 1).flatten(1)
+        B, H = y.shape[:2]
+        worst, index = torch.topk(g.masked_fill(given, math.inf), min(self.waypoint_rows, g.shape[1]), dim=1,
+                                  largest=False)
+        # the lowest waypoints, not only those below the target: a new row takes over the lift the soft-min rows
+        # gave the others, and those just above the target then fall below it
+        need = (worst[:, :1] < 0) & recovering[:, None] & torch.isfinite(worst)
+        if passing is not None:
+            need &= ~passing[:, None]
+        grads = gs.flatten(1, 2)  # (B, m·H, n)
+        rows = torch.arange(B)
+        given = given.clone()
+        for r in range(index.shape[1]):
+            if not bool(need[:, r].any()):
+                break
+            i = index[:, r]
+            given[rows, i] |= need[:, r]
+            a = torch.zeros_like(y)
+            a[rows, i % H] = slope[rows, i, None] * grads[rows, i]
+            a = a * need[:, r, None, None]
+            b = torch.where(need[:, r], (a * y).flatten(1).sum(1) - worst[:, r], -1.0)
+            if ahead is not None:  # aᵀP(y') ≥ b in y'
+                a, b = a * ahead[1], b - (a * ahead[0]).flatten(1).sum(1)
+            cuts.add(a, b)
+        return given
 
     def _aims(self, run: _Run, lifted: torch.Tensor) -> torch.Tensor:
         """``lifted`` in each barrier's distance form (B, m, 1); a run's constant target (the margin) once."""

@@ -34,6 +34,7 @@ class SafetyConfig:
     recovery: Literal["none", "finite_time"] = "finite_time"
     margin: float = 0.0
     sqp_iters: int = 8
+    waypoint_rows: int = 8
     pinned: list[int] = field(default_factory=list)
     dt: float = 1.0 / 30.0
     inflate: float = 0.0
@@ -46,6 +47,11 @@ class SafetyConfig:
         if isinstance(self.sqp_iters, bool) or not isinstance(self.sqp_iters, int) or self.sqp_iters < 1:
             raise ConfigError(
                 f"safety.sqp_iters: expected an integer >= 1 (cuts per denoising step), got {self.sqp_iters!r}"
+            )
+        if isinstance(self.waypoint_rows, bool) or not isinstance(self.waypoint_rows, int) or self.waypoint_rows < 0:
+            raise ConfigError(
+                "safety.waypoint_rows: expected an integer >= 0 (a recovering chunk's worst waypoints given their own "
+                f"cut rows), got {self.waypoint_rows!r}"
             )
         for key in ("alpha", "kappa", "dt"):
             if getattr(self, key) <= 0:
@@ -87,6 +93,7 @@ class SafetyConfig:
             recovery=self.recovery,
             margin=self.margin,
             sqp_iters=self.sqp_iters,
+            waypoint_rows=self.waypoint_rows,
             pinned=self.pinned,
         )
 

@@ -241,3 +241,41 @@ def test_end_levels_are_those_of_the_returned_chunk(shifted):
     assert not any(bool(s["active"].any()) for s in trace.steps)
     torch.testing.assert_close(trace.summary["h_end"], chunk_h(z, "sphere"), rtol=0, atol=1e-12)
     torch.testing.assert_close(trace.summary["min_h_end"], waypoint_h(z, "sphere").amin(1), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("waypoint_rows", [0, 8])
+def test_noisy_chunks_across_a_wall_end_safe_within_the_cut_budget(waypoint_rows):
+    """Gaussian data whose noisy waypoints (σ = 0.3) lie across a wall at many depths, no robot state to brake to.
+    One soft-min cut lifts about one waypoint at a time, so 8 cuts a step leave chunks unsafe; once half the budget
+    is spent, rows for the worst waypoints lift them together and every chunk ends safe, at every waypoint
+    (recomputed here as y − 2.45), and certified."""
+    steps, sig2 = 10, 0.3**2
+    x = torch.linspace(-2, 2, H, dtype=torch.float64)
+    mu = torch.stack([x, 2.5 - 0.06 * torch.exp(-4 * x**2)], -1)
+
+    def gaussian(z, tau, condition):
+        t = tau.view(-1, 1, 1).double()
+        x1 = mu + t * sig2 / (t * t * sig2 + (1 - t) ** 2) * (z - t * mu)
+        return (x1 - z) / (1 - t).clamp_min(1e-3)
+
+    wall = WallBarrier([0.0, 1.0], 2.45)
+    z0 = torch.randn(64, H, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    cb = CBFFM(wall, KIN, alpha=7.2, kappa=KAPPA, tau_s=TAU_S, condition="discrete", recovery="finite_time",
+               sqp_iters=8, waypoint_rows=waypoint_rows)
+    z, trace = Sampler(gaussian, steps, callbacks=[cb]).sample(z0=z0.clone())
+    m = (z[..., 1] - 2.45).amin(1)
+    cuts = [int(s.get("cbf_cuts", 0)) for s in trace.steps]
+    assert max(cuts) <= 8
+    if waypoint_rows == 0:  # the defect the rows fix
+        assert (m < 0).sum() >= 10
+        return
+    assert (m >= -1e-9).all(), m.min()
+    assert bool(trace.summary["cbf_certified"].all())
+    assert int(trace.summary["cbf_unmet_steps"].sum()) == 0
+
+
+def test_waypoint_rows_must_be_a_count():
+    with pytest.raises(ValueError, match="waypoint_rows"):
+        CBFFM(BARRIERS["wall"], KIN, waypoint_rows=-1)
+    with pytest.raises(ValueError, match="waypoint_rows"):
+        CBFFM(BARRIERS["wall"], KIN, waypoint_rows=2.5)
