@@ -339,8 +339,9 @@ class CBFFM(SamplerCallback):
         run.statuses.append(result.status)  # counted at the end (on_sample_end)
         closed_form = run.qp is None and self.condition == "continuous"  # eq_qp_sol: y = y0 + μa
         ctx.trace.log("h", h)
-        if y is y0 and result.mu is run.zero:  # no cut, brake or solve moved y0: δ = 0 (the same values, fewer ops)
-            delta_phys, moved = torch.zeros_like(y0), run.inactive
+        unmoved = y is y0 and result.mu is run.zero  # no cut, brake or solve moved y0: δ = 0, returned as None
+        if unmoved:
+            delta_phys, moved = None, run.inactive
         else:
             delta_phys = (y - y0) / ctx.dtau
             mu = result.mu if result.mu.dim() == 1 else result.mu.sum(1)
@@ -358,7 +359,7 @@ class CBFFM(SamplerCallback):
         if self.recovery == "finite_time":
             ctx.trace.log("cbf_recovering", recovering)
         ctx.trace.log("cbf_passing", passing)
-        return space.velocity_from_physical(delta_phys).to(ctx.v.dtype)
+        return None if unmoved else space.velocity_from_physical(delta_phys).to(ctx.v.dtype)
 
     def _settle(self, run: _Run, ctx: StepContext, kin: Kinematics, h: torch.Tensor | None,
                 h_before: torch.Tensor | None = None) -> None:
