@@ -70,6 +70,8 @@ class CBFFM(SamplerCallback):
     ``cbf_unmet_steps`` counts the steps whose target stayed unmet after the cuts and the brake.
     A recovering chunk whose target half the ``sqp_iters`` cuts have not met gets rows for its
     ``waypoint_rows`` lowest waypoints in every further cut (:meth:`_waypoint_rows`; 0: soft-min rows only).
+    A step whose cuts overshot its target (a cut linearised deep inside a curved barrier) takes the least
+    fraction of its correction that still meets it (:meth:`_pull_back`; ``cbf_pulled_steps``).
     """
 
     kind = "callback"
@@ -476,6 +478,7 @@ class CBFFM(SamplerCallback):
             return c, *self._timed_waypoints(run, c, kin)
 
         level_y = exact_y if all_recovering else torch.where(recovering, exact_y, soft_y)
+        y_start, level_start = y, level_y
         result, at_y, aims, lifted, met, given = None, None, None, None, False, None
         for _ in range(self.sqp_iters):
             unmet = level_y < target
@@ -515,12 +518,44 @@ class CBFFM(SamplerCallback):
             level_y, exact_y = self._level(at_y[1], recovering, all_recovering)
         if result is None:  # no cut was needed: the terms-only solve, or y0 unmoved (eq_qp_sol with μ = 0)
             result = free if free is not None else QPResult(y0, run.zero, run.optimal, run.zero, 0)
+        elif not run.boxed:  # the cuts' overshoot (a box's bounds would not hold along the pull-back)
+            y, level_y, exact_y = self._pull_back(run, kin, y_start, level_start, y, level_y, exact_y, target,
+                                                  recovering, ahead)
         if ctx.robot_state is not None and not met and bool((level_y < target).any()):
             y, level_y = self._brake(run, y, level_y, target, ctx.robot_state.to(y), kin, recovering)
             exact_y = None
         if ctx.step == ctx.num_steps - 1:
             y = self._brake_final(run, y, ctx.robot_state, kin, exact_y)
         return result, y, torch.relu(target - level_y), solve_s
+
+    def _pull_back(self, run, kin, y_start, level_start, y, level_y, exact_y, target, recovering, ahead, grid=8):
+        """A step whose cuts overshot — its level rose past the target by more than the target asked of it, as a
+        cut linearised deep inside a curved barrier does (h = ‖p − c‖² − r² has the small gradient 2(p − c) there, so
+        the cut asks moves of (t − h)/‖∇h‖ ≫ r) — takes the least correction y_start + s(y − y_start),
+        s ∈ {1/grid, …, 1}, whose exact level still meets the target (the certificate is the same; the cuts only
+        ever add rows, so they never take an overshoot back)."""
+        over, need = level_y - target, target - level_start
+        trigger = (over > need) & (need > 0) & torch.isfinite(target)
+        if not bool(trigger.any()):
+            return y, level_y, exact_y
+        B = y.shape[0]
+        s = torch.arange(1, grid, dtype=y.dtype, device=y.device) / grid
+        cand = y_start[:, None] + s.view(1, -1, 1, 1) * (y - y_start)[:, None]  # (B, grid − 1, H, n)
+        t0 = time.perf_counter()
+        seen = cand if ahead is None else torch.addcmul(ahead[0][:, None], ahead[1][:, None], cand)  # P(y) where held
+        values = self._values(seen.flatten(0, 1), kin)
+        run.kin_s += time.perf_counter() - t0
+        soft, exact = (x.view(B, -1) for x in self._levels(values))
+        level = torch.where(recovering[:, None], exact, soft)
+        ok = level >= target[:, None]
+        take = trigger & ok.any(1)
+        pick = ok.long().argmax(1)  # the smallest s that meets the target
+        rows = torch.arange(B, device=y.device)
+        y = torch.where(take[:, None, None], cand[rows, pick], y)
+        level_y = torch.where(take, level[rows, pick], level_y)
+        exact_y = torch.where(take, exact[rows, pick], exact_y)
+        run.pulled = run.pulled + take.long()
+        return y, level_y, exact_y
 
     def _waypoint_rows(self, cuts, at_y, aims, recovering, ahead, passing, given):
         """Add rows for the ``waypoint_rows`` lowest waypoints of a recovering chunk below the target, each its own
@@ -707,6 +742,7 @@ class CBFFM(SamplerCallback):
                 "cbf_relaxed_steps": (statuses == RELAXED).sum(0),
                 "cbf_singular_steps": (statuses == SINGULAR).sum(0),
                 "cbf_braked_steps": run.braked,
+                "cbf_pulled_steps": run.pulled,
                 "cbf_unmet_steps": unmet,
                 "cbf_certified": torch.zeros_like(h_end, dtype=torch.bool) if run.exact_last is None
                 else run.exact_last >= 0,
@@ -737,6 +773,7 @@ class _Run:
     statuses: list[torch.Tensor] = field(default_factory=list)  # each active step's QP status (B,)
     residuals: list[torch.Tensor] = field(default_factory=list)  # each discrete step's unmet target (B,)
     braked: torch.Tensor = None
+    pulled: torch.Tensor = None  # (B,) steps whose overshooting correction was pulled back (:meth:`CBFFM._pull_back`)
     optimal: torch.Tensor = None  # (B,) OPTIMAL: the status of a step that needed no solve
     h_hold: tuple[torch.Tensor, torch.Tensor] | None = None  # soft-min and exact level of the chunk holding the state
     aims: tuple[torch.Tensor, torch.Tensor] | None = None  # the last cut target and its distance forms (B, m, 1)
@@ -755,6 +792,7 @@ class _Run:
         self.decay = self.zero
         self.inactive = torch.zeros_like(self.zero, dtype=torch.bool)
         self.braked = torch.zeros_like(self.zero, dtype=torch.long)
+        self.pulled = torch.zeros_like(self.zero, dtype=torch.long)
         self.optimal = torch.full_like(self.zero, OPTIMAL, dtype=torch.long)
         self.recovering = torch.zeros_like(self.zero, dtype=torch.bool)
 

@@ -65,3 +65,29 @@ def test_brake_returns_the_fastest_certified_slow_down_towards_holding():
     torch.testing.assert_close(braked, safe[0] * y)
     assert float(h) >= 0 and sphere.value(braked, kin).min() >= 0
     assert int(run.braked) == 1
+
+
+def test_a_chunk_through_a_spheres_centre_moves_out_by_what_it_needs():
+    """Concentrated lines 0.05 and 0.2 from a sphere's centre, the correction smoothed: each chunk's largest
+    waypoint move stays within 1.3× the largest distance a flow waypoint lies inside the sphere (what pushing it to
+    the surface takes). A cut linearised there, where ∇h = 2(p − c) is small, asks (t − h)/‖∇h‖ ≫ r; the cuts only
+    add rows, so before the step's overshoot was pulled back the chunks moved 1.9× that (min h 0.34 instead of
+    ~0.01)."""
+    H, kin = 24, PointKinematics(2)
+    sphere = SphereBarrier([0.0, 2.0], 0.5)
+    for offset in (0.05, 0.2):
+        line = torch.stack([torch.linspace(-2, 2, H), torch.full((H,), 2.0 + offset)], -1).double()
+
+        def flow(z, tau, condition, line=line):
+            return (line - z) / (1 - tau.view(-1, 1, 1)).clamp_min(1e-3)
+
+        cb = CBFFM(sphere, kin, alpha=5.0, kappa=200.0, tau_s=0.5, condition="discrete", recovery="finite_time",
+                   terms=[Smoothing(100.0, 1 / 30)])
+        z0 = line + 0.5 * torch.randn(64, H, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+        z, trace = Sampler(flow, 10, callbacks=[cb]).sample(z0=z0.clone())
+        raw, _ = Sampler(flow, 10).sample(z0=z0.clone())
+        assert bool(trace.summary["cbf_certified"].all())
+        assert (((z - torch.tensor([0.0, 2.0], dtype=z.dtype)) ** 2).sum(-1) >= 0.25 - 1e-9).all()
+        need = (0.5 - (raw - torch.tensor([0.0, 2.0], dtype=raw.dtype)).norm(dim=-1)).clamp_min(0).amax(1)
+        moved = (z - raw).norm(dim=-1).amax(1)
+        assert (moved <= 1.3 * need).all(), (offset, (moved / need).max())
