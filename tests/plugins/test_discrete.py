@@ -195,13 +195,9 @@ def test_the_iterates_before_tau_s_are_traced_and_bound_the_decay():
     torch.testing.assert_close(trace.summary["decay_M"], decay, rtol=0, atol=1e-10)
 
 
-def test_recovery_lands_a_chunk_at_the_margin_not_beyond():
-    """A flow whose chunk depends on the iterate (Gaussian data: x̂₁ = E[x₁ | z_τ]), data 1–6 cm across a
-    wall (h = y − 2.45), the noisy iterates ~1.2 across it at τ_s. Finite-time recovery brings every chunk
-    to the wall and no further: min h of the returned chunks lies in [0, 0.01] and they move 2 mm on
-    average from the unfiltered ones. Held on the iterate instead, the push that lifts the noisy iterate out
-    is carried by the flow's prediction into the returned chunk (min h 0.025–0.035, 35 mm on average)."""
-    steps, sig2 = 10, 0.05**2
+def gaussian_across_wall(sig2: float):
+    """The flow of Gaussian data (variance ``sig2``) about the chunk y = 2.5 − 0.06·exp(−4x²), which the wall
+    y = 2.45 of these tests cuts: its chunk depends on the iterate, x̂₁ = E[x₁ | z_τ], as a trained policy's does."""
     x = torch.linspace(-2, 2, H, dtype=torch.float64)
     mu = torch.stack([x, 2.5 - 0.06 * torch.exp(-4 * x**2)], -1)
 
@@ -210,6 +206,17 @@ def test_recovery_lands_a_chunk_at_the_margin_not_beyond():
         x1 = mu + t * sig2 / (t * t * sig2 + (1 - t) ** 2) * (z - t * mu)
         return (x1 - z) / (1 - t).clamp_min(1e-3)
 
+    return gaussian
+
+
+def test_recovery_lands_a_chunk_at_the_margin_not_beyond():
+    """A flow whose chunk depends on the iterate (Gaussian data: x̂₁ = E[x₁ | z_τ]), data 1–6 cm across a
+    wall (h = y − 2.45), the noisy iterates ~1.2 across it at τ_s. Finite-time recovery brings every chunk
+    to the wall and no further: min h of the returned chunks lies in [0, 0.01] and they move 2 mm on
+    average from the unfiltered ones. Held on the iterate instead, the push that lifts the noisy iterate out
+    is carried by the flow's prediction into the returned chunk (min h 0.025–0.035, 35 mm on average)."""
+    steps, sig2 = 10, 0.05**2
+    gaussian = gaussian_across_wall(sig2)
     wall = WallBarrier([0.0, 1.0], 2.45)
     z0 = torch.randn(64, H, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
     cb = CBFFM(wall, KIN, alpha=7.2, kappa=KAPPA, tau_s=TAU_S, condition="discrete", recovery="finite_time")
@@ -250,14 +257,7 @@ def test_noisy_chunks_across_a_wall_end_safe_within_the_cut_budget(waypoint_rows
     is spent, rows for the worst waypoints lift them together and every chunk ends safe, at every waypoint
     (recomputed here as y − 2.45), and certified."""
     steps, sig2 = 10, 0.3**2
-    x = torch.linspace(-2, 2, H, dtype=torch.float64)
-    mu = torch.stack([x, 2.5 - 0.06 * torch.exp(-4 * x**2)], -1)
-
-    def gaussian(z, tau, condition):
-        t = tau.view(-1, 1, 1).double()
-        x1 = mu + t * sig2 / (t * t * sig2 + (1 - t) ** 2) * (z - t * mu)
-        return (x1 - z) / (1 - t).clamp_min(1e-3)
-
+    gaussian = gaussian_across_wall(sig2)
     wall = WallBarrier([0.0, 1.0], 2.45)
     z0 = torch.randn(64, H, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
     cb = CBFFM(wall, KIN, alpha=7.2, kappa=KAPPA, tau_s=TAU_S, condition="discrete", recovery="finite_time",
