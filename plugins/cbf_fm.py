@@ -533,29 +533,29 @@ class CBFFM(SamplerCallback):
         cut linearised deep inside a curved barrier does (h = ‖p − c‖² − r² has the small gradient 2(p − c) there, so
         the cut asks moves of (t − h)/‖∇h‖ ≫ r) — takes the least correction y_start + s(y − y_start),
         s ∈ {1/grid, …, 1}, whose exact level still meets the target (the certificate is the same; the cuts only
-        ever add rows, so they never take an overshoot back)."""
+        ever add rows, so they never take an overshoot back). Returns y, its level and its exact minimum (None
+        where a chunk was pulled back: the last step's check evaluates it)."""
         over, need = level_y - target, target - level_start
         trigger = (over > need) & (need > 0) & torch.isfinite(target)
         if not bool(trigger.any()):
             return y, level_y, exact_y
-        B = y.shape[0]
-        s = torch.arange(1, grid, dtype=y.dtype, device=y.device) / grid
-        cand = y_start[:, None] + s.view(1, -1, 1, 1) * (y - y_start)[:, None]  # (B, grid − 1, H, n)
-        t0 = time.perf_counter()
-        seen = cand if ahead is None else torch.addcmul(ahead[0][:, None], ahead[1][:, None], cand)  # P(y) where held
-        values = self._values(seen.flatten(0, 1), kin)
-        run.kin_s += time.perf_counter() - t0
-        soft, exact = (x.view(B, -1) for x in self._levels(values))
-        level = torch.where(recovering[:, None], exact, soft)
-        ok = level >= target[:, None]
-        take = trigger & ok.any(1)
-        pick = ok.long().argmax(1)  # the smallest s that meets the target
-        rows = torch.arange(B, device=y.device)
-        y = torch.where(take[:, None, None], cand[rows, pick], y)
-        level_y = torch.where(take, level[rows, pick], level_y)
-        exact_y = torch.where(take, exact[rows, pick], exact_y)
+        k = grid + 1  # candidates a chunk, t = 1, 1 − 1/grid, …, 0
+        held = recovering.repeat_interleave(k)
+        if ahead is None:
+            level = lambda c: self._certified_level(run, c, kin, held)  # noqa: E731
+        else:  # held chunks are judged on their prediction P(y)
+            shift, scale = (a.repeat_interleave(k, 0) for a in ahead)
+            level = lambda c: self._certified_level(run, torch.addcmul(shift, scale, c), kin, held)  # noqa: E731
+        cand, levels = self._along(y, y_start, level, grid)
+        inner = levels[:, 1:grid] >= target[:, None]  # 0 < t < 1 (t = 0 is y_start, below the target)
+        take = trigger & inner.any(1)
+        if not bool(take.any()):
+            return y, level_y, exact_y
+        pick = grid - 1 - inner.flip(1).long().argmax(1)  # the smallest t that meets the target
+        rows = torch.arange(y.shape[0], device=y.device)
         run.pulled = run.pulled + take.long()
-        return y, level_y, exact_y
+        return (torch.where(take[:, None, None], cand[rows, pick], y),
+                torch.where(take, levels[rows, pick], level_y), None)
 
     def _waypoint_rows(self, cuts, at_y, aims, recovering, ahead, passing, given):
         """Add rows for the ``waypoint_rows`` lowest waypoints of a recovering chunk below the target, each its own
@@ -578,7 +578,7 @@ class CBFFM(SamplerCallback):
         if passing is not None:
             need &= ~passing[:, None]
         grads = gs.flatten(1, 2)  # (B, m·H, n)
-        rows = torch.arange(B)
+        rows = torch.arange(B, device=y.device)
         given = given.clone()
         for r in range(index.shape[1]):
             if not bool(need[:, r].any()):
@@ -670,14 +670,19 @@ class CBFFM(SamplerCallback):
     def _slow_down(y, state, value, need, grid: int = 8):
         """Candidates y(t) = hold + t(y − hold) for t = 1, 1 − 1/grid, …, 0, their values (B, grid + 1) and per
         sample the index of the largest t whose value meets ``need(values)`` (B,) (t = 0, holding, when none does)."""
-        B = y.shape[0]
-        hold = state[:, None].expand_as(y)
-        t = torch.linspace(1.0, 0.0, grid + 1, dtype=y.dtype)
-        cand = hold[:, None] + t.view(1, -1, 1, 1) * (y - hold)[:, None]
-        values = value(cand.reshape(B * (grid + 1), *y.shape[1:])).view(B, grid + 1)
+        cand, values = CBFFM._along(y, state[:, None].expand_as(y), value, grid)
         ok = values >= need(values)[:, None]
         ok[:, -1] = True
         return cand, values, ok.long().argmax(1)
+
+    @staticmethod
+    def _along(y, anchor, value, grid: int = 8):
+        """Candidates anchor + t(y − anchor), t = 1, 1 − 1/grid, …, 0 (B, grid + 1, H, n), and ``value`` of each
+        (B, grid + 1), in one evaluation of all of them."""
+        B = y.shape[0]
+        t = torch.linspace(1.0, 0.0, grid + 1, dtype=y.dtype, device=y.device)
+        cand = anchor[:, None] + t.view(1, -1, 1, 1) * (y - anchor)[:, None]
+        return cand, value(cand.reshape(B * (grid + 1), *y.shape[1:])).view(B, grid + 1)
 
     def _in_box(self, run: _Run, y: torch.Tensor, start: torch.Tensor | None) -> torch.Tensor:
         """Per chunk (B,): whether its finite-difference velocities (from the state when anchored) are in the box
