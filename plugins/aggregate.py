@@ -34,6 +34,11 @@ def chunk_barrier_by_barrier(h: torch.Tensor, grad: torch.Tensor, kappa: float) 
 
 
 def chunk_barrier_value(h: torch.Tensor, kappa: float) -> torch.Tensor:
-    """``eq_log_exp`` alone, for (B, H, m) values (or any layout: every entry of a sample counts); the sign folded
+    """``eq_log_exp`` alone, for (B, H, m) values (or any layout: every entry of a sample counts)."""
+    return soft_min(h.flatten(1), kappa)
+
+
+def soft_min(values: torch.Tensor, kappa: float) -> torch.Tensor:
+    """``eq_log_exp`` over the last axis of ``values`` (…, N): several chunks' levels in one call; the sign folded
     into the division (the same values, one operation fewer)."""
-    return torch.logsumexp(h.flatten(1) * -kappa, dim=1) / -kappa
+    return torch.logsumexp(values * -kappa, dim=-1) / -kappa

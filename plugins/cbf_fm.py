@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 import time
@@ -15,9 +16,9 @@ import torch
 from barrierflow.flow import SamplerCallback, StepContext
 from barrierflow.flow.trace import SampleTrace
 from barrierflow.kinematics import Kinematics
-from barrierflow.plugins.aggregate import chunk_barrier, chunk_barrier_by_barrier, chunk_barrier_value
+from barrierflow.plugins.aggregate import chunk_barrier, chunk_barrier_by_barrier, chunk_barrier_value, soft_min
 from barrierflow.plugins.barriers.base import Barrier, Barriers
-from barrierflow.plugins.qp import OPTIMAL, RELAXED, SINGULAR, ChunkQP, QPResult, project_halfspace
+from barrierflow.plugins.qp import OPTIMAL, RELAXED, SINGULAR, ChunkQP, CutRows, QPResult, project_halfspace
 from barrierflow.plugins.terms import Smoothing, VelocityBox
 
 MAX_KAPPA = 1e12  #: largest LSE sharpness κ (``eq_log_exp``) whose κ·h stays finite for any sane barrier value
@@ -220,8 +221,9 @@ class CBFFM(SamplerCallback):
         return out
 
     def _levels(self, values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The chunk barrier h(z) and the exact minimum (B,) of every barrier's values at every waypoint (B, m·H)."""
-        return chunk_barrier_value(values, self.kappa), values.amin(1)
+        """The chunk barrier h(z) and the exact minimum (…,) of every barrier's values at every waypoint (…, m·H):
+        (B,) of one batch of chunks, or (k, B) of k batches at once."""
+        return soft_min(values, self.kappa), values.amin(-1)
 
     def _values(self, q: torch.Tensor, kin: Kinematics) -> torch.Tensor:
         """Every barrier's values at every waypoint (B, m·H), barrier after barrier: what a soft-min or the
@@ -272,11 +274,21 @@ class CBFFM(SamplerCallback):
             run.pending.append(ctx.z)  # h of the iterates before τ_s: evaluated in one batch at τ_s
             ctx.trace.log("active", run.inactive)
             return None
-        space = ctx.action_space
-        q = space.to_physical(ctx.z).to(torch.float64)
+        space, B = ctx.action_space, ctx.batch_size
+        last = ctx.step == ctx.num_steps - 1
+        if self.condition == "discrete":
+            # Every policy-space chunk the step evaluates, in one conversion: the iterates before τ_s (at the first
+            # active step), this one and, at the last step, the sampler's final chunk should the step move nothing.
+            end = ctx.z + ctx.v * ctx.dtau if last else None
+            policy = [*run.pending, ctx.z, *(() if end is None else (end,))]
+            physical = space.to_physical(torch.cat(policy) if len(policy) > 1 else ctx.z).to(torch.float64)
+            k = len(run.pending)  # the row blocks of ``physical``: the iterates before τ_s, q, the final chunk
+            q = physical[k * B:(k + 1) * B]
+        else:
+            q = space.to_physical(ctx.z).to(torch.float64)
         t0 = time.perf_counter()
         run.kin_s, run.cuts = 0.0, 0
-        boxed = self.box is not None and ctx.step == ctx.num_steps - 1
+        boxed = self.box is not None and last
         if boxed and run.qp is not self.qp:
             run.warm = None  # the box path's active sets are not the box-free solve's
         run.qp, run.boxed = (self.qp, True) if boxed else (self._qp_unboxed, False)
@@ -297,48 +309,48 @@ class CBFFM(SamplerCallback):
             # A chunk held on its prediction from an earlier step on needs no level of the terms-only iterate itself.
             cuts, free, base, solve_s = self._terms_only(run, y0, ctx.dtau, start, centre)
             x1 = q + (1.0 - ctx.tau) * dq
-            chunks = [q, x1]
+            chunks = [physical[:(k + 1) * B], x1]  # rows k: q, k + 1: x1, k + 2: base (or the prediction if held)
             if not (self._hold_ahead and run.held):
                 chunks.append(base)
             if self._hold_ahead:
                 chunks.append(torch.lerp(q, base, (1.0 - ctx.tau) / ctx.dtau))
-            n_own = len(chunks)
-            if run.pending:
-                chunks.insert(0, ctx.action_space.to_physical(torch.cat(run.pending)).to(torch.float64))
-            end = None
-            if ctx.step == ctx.num_steps - 1:  # the sampler's final chunk should this step move nothing (on_sample_end)
-                end = ctx.z + ctx.v * ctx.dtau
-                chunks.append(space.to_physical(end).to(torch.float64))
+            ahead_row = k + len(chunks) - 1  # the terms-only iterate's prediction (with finite-time recovery)
+            if end is not None:
+                chunks.append(physical[(k + 1) * B:])
             t1 = time.perf_counter()
             values = self._values(torch.cat(chunks), kin)
+            soft, exact = self._levels(values.view(-1, B, values.shape[-1]))  # (rows, B)
             if end is not None:
-                run.end, values = (end, values[-ctx.batch_size:]), values[:-ctx.batch_size]
-            soft, exact = (x.view(-1, ctx.batch_size) for x in self._levels(values))
+                run.end = end, soft[-1], exact[-1]
             run.kin_s += time.perf_counter() - t1
-            k = soft.shape[0] - n_own  # the iterates before τ_s come first
             h = soft[k]
-            self._settle(run, ctx, kin, h, soft[:k])
-            passing = self._passing_through(run, q, dq, h, ctx, kin, start, x1=(x1, soft[k + 1]))
+            self._settle(run, ctx, kin, h, soft[:k + 1])
+            # Read on the host (the discrete step syncs anyway): a step with no chunk inside the barrier, the
+            # usual case, skips the pass-through test and the recovery masks (the same values).
+            inside = h < 0
+            any_inside = bool(inside.any())
+            passing = (self._passing_through(run, q, dq, h, ctx, kin, start, x1=(x1, soft[k + 1]), inside=inside)
+                       if any_inside else run.inactive)
             base_levels = (base, soft[k + 2], exact[k + 2])  # skipped: the prediction's (read only for passing chunks)
         run.active_steps += 1
-        # Whether a chunk passes through (read on the host by the discrete step only, which syncs anyway; the
-        # continuous one assumes so): the uniform masks skip their selections (the same values).
-        any_passing = self.condition == "continuous" or bool(passing.any())
-        if self.recovery == "finite_time":
-            recovering = (h < 0) & ~passing if any_passing else h < 0
-        else:
-            recovering = torch.zeros_like(h, dtype=torch.bool)
+        # Whether a chunk passes through (the continuous step assumes so): the uniform masks skip their selections.
+        any_passing = self.condition == "continuous" or (any_inside and bool(passing.any()))
         if self.condition == "continuous":
+            recovering = (h < 0) & ~passing if self.recovery == "finite_time" else torch.zeros_like(h, dtype=torch.bool)
             result, y, residual, solve_s = self._continuous_step(run, ctx, q, h, grad, y0, recovering, passing, start,
                                                                  centre)
         else:  # once unsafe, a chunk is held on its prediction to the end
-            run.recovering = run.recovering | recovering
-            run.held = bool(run.recovering.all())
+            if self.recovery == "finite_time" and any_inside:  # else no chunk turns recovering at this step
+                run.recovering = run.recovering | (inside & ~passing if any_passing else inside)
+                count = int(run.recovering.sum())
+                run.held, run.ever_recovering = count == B, count > 0
             recovering = run.recovering & ~passing if any_passing else run.recovering
             result, y, residual, solve_s = self._discrete_step(
                 run, ctx, kin, q, h, y0, recovering, passing, start, cuts, free, base_levels,
-                exact[-1] if self._hold_ahead else None, solve_s, any_passing)
-        run.statuses.append(result.status)  # counted at the end (on_sample_end)
+                exact[ahead_row] if self._hold_ahead else None, solve_s, any_passing, run.ever_recovering)
+        if result.status is not run.optimal:  # a step that solved nothing is OPTIMAL: nothing to count
+            run.relaxed = run.relaxed + (result.status == RELAXED)
+            run.singular = run.singular + (result.status == SINGULAR)
         closed_form = run.qp is None and self.condition == "continuous"  # eq_qp_sol: y = y0 + μa
         ctx.trace.log("h", h)
         unmoved = y is y0 and result.mu is run.zero  # no cut, brake or solve moved y0: δ = 0, returned as None
@@ -357,26 +369,29 @@ class CBFFM(SamplerCallback):
             ctx.trace.log("cbf_cuts", run.cuts)
         if residual is not None:
             ctx.trace.log("cbf_residual", residual)
-            run.residuals.append(residual)
+            if residual is not run.zero:  # a met target leaves no residual
+                run.unmet = run.unmet + (residual > 0)
         if self.recovery == "finite_time":
             ctx.trace.log("cbf_recovering", recovering)
         ctx.trace.log("cbf_passing", passing)
         return None if unmoved else space.velocity_from_physical(delta_phys).to(ctx.v.dtype)
 
     def _settle(self, run: _Run, ctx: StepContext, kin: Kinematics, h: torch.Tensor | None,
-                h_before: torch.Tensor | None = None) -> None:
+                seq: torch.Tensor | None = None) -> None:
         """Once, at the first active step (``h`` its chunk's h) or at the end (None: never active): h of the
-        iterates before τ_s (``h_before`` (k_s, B), or evaluated here) into the run and the trace."""
+        iterates before τ_s into the run and the trace; ``seq`` (k_s + 1, B): theirs and h, when already evaluated."""
         if run.h_start is not None:
             return
-        if h_before is None:
-            h_before = run.zero[:0, None].expand(0, ctx.batch_size)
+        if seq is None:
+            seq = run.zero[:0, None].expand(0, ctx.batch_size)
             if run.pending:
                 z = ctx.action_space.to_physical(torch.cat(run.pending)).to(torch.float64)
-                h_before = self._timed_levels(run, z, kin)[0].view(-1, ctx.batch_size)
-        run.settle(h_before, h, ctx.trace, ctx.dtau)
+                seq = self._timed_levels(run, z, kin)[0].view(-1, ctx.batch_size)
+            if h is not None:
+                seq = torch.cat([seq, h[None]])
+        run.settle(seq, h is not None, ctx.trace, ctx.dtau)
 
-    def _passing_through(self, run, q, dq, h, ctx, kin, start, x1=None) -> torch.Tensor:
+    def _passing_through(self, run, q, dq, h, ctx, kin, start, x1=None, inside=None) -> torch.Tensor:
         """Samples (B,) inside the barrier (h < 0) whose flow already carries them out: the flow's own
         prediction of the final chunk, x̂₁ = z + (1 − τ)v — projected into the velocity box when
         outside it, where the box, not the flow, decides where the chunk ends — is safe (h ≥ margin).
@@ -385,9 +400,9 @@ class CBFFM(SamplerCallback):
         pushes it back along ∇h against a flow that would pass through the zone, and the push
         outlives the step: the filter then ends unsafe a chunk the unfiltered flow ends safe
         (issue 14). At the last step x̂₁ is the Euler iterate itself, so the gate is exact there.
-        ``x1``: the unprojected prediction and its h, when already evaluated.
+        ``x1``: the unprojected prediction and its h, when already evaluated; ``inside``: h < 0, when known.
         """
-        inside = h < 0
+        inside = h < 0 if inside is None else inside
         x1, h_x1 = (q + (1.0 - ctx.tau) * dq, None) if x1 is None else x1
         if run.boxed:
             outside_box = inside & ~self._in_box(run, x1, start)
@@ -411,20 +426,22 @@ class CBFFM(SamplerCallback):
         """The step's QP (its cut rows, empty) and the terms-only iterate: the QP without a barrier row,
         y0 itself unless a box or the paper's chunk smoothing moves it (then also its result)."""
         t0 = time.perf_counter()
-        # Rows only grow within the step: the QP keeps each row's share of the solve (CutRows).
-        cuts = (run.qp or self._cut_qp).rows(y0, dtau, start=start, warm_start=run.warm, pinned=self.pinned,
-                                              centre=centre)
+        # Rows only grow within the step: the QP keeps each row's share of the solve (CutRows), set up when the
+        # first cut needs it (most steps need none).
+        cuts = functools.partial((run.qp or self._cut_qp).rows, y0, dtau, start=start, warm_start=run.warm,
+                                 pinned=self.pinned, centre=centre)
         free = None
         if (self.smoothing is None or self.smoothing.of == "correction") and (
                 not run.boxed or bool(self._in_box(run, y0, start).all())):
             base = y0  # the terms-only QP's solution is y0 itself: no solve
         else:
+            cuts = cuts()
             free = cuts.terms_only()
             run.warm, base = cuts.warm, free.y
         return cuts, free, base, time.perf_counter() - t0
 
     def _discrete_step(self, run, ctx, kin, q, h, y0, recovering, passing, start, cuts, free, base_levels,
-                       base_ahead, solve_s, any_passing):
+                       base_ahead, solve_s, any_passing, maybe_recovering):
         """h(z_{k+1}) ≥ (1 − αΔτ) h(z_k) on the Euler iterate, by cutting planes from z + vΔτ.
 
         The first linearisation is at the terms-only iterate (``base_levels``: it, its h and its exact
@@ -446,9 +463,10 @@ class CBFFM(SamplerCallback):
         noisy waypoints, 3–7 cuts a step. Paced on h, the early targets are vacuous (a sphere's m ≥ −1 while
         the soft-min of a plan through it falls below −1: nothing moves until the last steps).
         """
-        # ``any_passing``, ``all_recovering``: the uniform masks skip their selections (the same values).
-        all_recovering = bool(recovering.all())
-        any_recovering = all_recovering or bool(recovering.any())
+        # ``any_passing``, ``all_recovering``: the uniform masks skip their selections (the same values);
+        # ``maybe_recovering``: False when no chunk has been recovering (then no mask is read on the host).
+        all_recovering = maybe_recovering and bool(recovering.all())
+        any_recovering = all_recovering or (maybe_recovering and bool(recovering.any()))
         target = (1.0 - self.alpha * ctx.dtau) * h
         ahead = None  # a recovering chunk's prediction P(y) = shift + scale·y
         if base_ahead is not None and any_recovering:
@@ -477,7 +495,7 @@ class CBFFM(SamplerCallback):
             c = view(c)
             return c, *self._timed_waypoints(run, c, kin)
 
-        level_y = exact_y if all_recovering else torch.where(recovering, exact_y, soft_y)
+        level_y = exact_y if all_recovering else torch.where(recovering, exact_y, soft_y) if any_recovering else soft_y
         y_start, level_start = y, level_y
         result, at_y, aims, lifted, met, given = None, None, None, None, False, None
         for _ in range(self.sqp_iters):
@@ -502,6 +520,8 @@ class CBFFM(SamplerCallback):
             if any_passing:  # the row 0 ≥ −1 (always met) for the samples passing through
                 a, b = a * (~passing)[:, None, None], torch.where(passing, -1.0, b)
             t0 = time.perf_counter()
+            if not isinstance(cuts, CutRows):  # the first cut of the step
+                cuts = cuts()
             cuts.add(a, b)
             if any_recovering and self.waypoint_rows and run.cuts >= self.sqp_iters // 2:
                 given = self._waypoint_rows(cuts, at_y, aims, recovering, ahead, passing if any_passing else None,
@@ -526,7 +546,7 @@ class CBFFM(SamplerCallback):
             exact_y = None
         if ctx.step == ctx.num_steps - 1:
             y = self._brake_final(run, y, ctx.robot_state, kin, exact_y)
-        return result, y, torch.relu(target - level_y), solve_s
+        return result, y, run.zero if met else torch.relu(target - level_y), solve_s
 
     def _pull_back(self, run, kin, y_start, level_start, y, level_y, exact_y, target, recovering, ahead, grid=8):
         """A step whose cuts overshot — its level rose past the target by more than the target asked of it, as a
@@ -661,7 +681,7 @@ class CBFFM(SamplerCallback):
         cand, exact, pick = self._slow_down(y, state, lambda c: self._exact_min(run, c, kin),
                                             lambda v: torch.zeros_like(v[:, 0]))
         pick = torch.where(bad, pick, torch.zeros_like(pick))
-        run.braked += (pick > 0).long()
+        run.braked = run.braked + (pick > 0).long()
         rows = torch.arange(y.shape[0])
         run.exact_last = exact[rows, pick]
         return cand[rows, pick]
@@ -703,7 +723,7 @@ class CBFFM(SamplerCallback):
         cand, h_cand, pick = self._slow_down(y, state, level, lambda h_t: torch.minimum(target, h_t[:, -1]), grid)
         unmet = level_y < target
         pick = torch.where(unmet, pick, torch.zeros_like(pick))
-        run.braked += (pick > 0).long()
+        run.braked = run.braked + (pick > 0).long()
         rows = torch.arange(y.shape[0])
         return cand[rows, pick], h_cand[rows, pick]
 
@@ -723,16 +743,13 @@ class CBFFM(SamplerCallback):
         kin = self._kin(ctx)
         end = run.end
         if end is not None and torch.equal(end[0], ctx.z) and torch.equal(end[0].signbit(), ctx.z.signbit()):
-            values = end[1]  # the final chunk is the one the last step evaluated (bit for bit)
+            h_end, min_h_end = end[1:]  # the final chunk is the one the last step evaluated (bit for bit)
         else:
-            values = self._values(ctx.action_space.to_physical(ctx.z).to(torch.float64), kin)
-        h_end, min_h_end = self._levels(values)
+            h_end, min_h_end = self._levels(self._values(ctx.action_space.to_physical(ctx.z).to(torch.float64), kin))
         self._settle(run, ctx, kin, None)
         tau_s = run.first_active * ctx.dtau
         start_level = run.h_start - run.decay * tau_s
         k_active = run.active_steps
-        statuses = torch.stack(run.statuses) if run.statuses else run.zero[None].long()  # the closed form never relaxes
-        unmet = (torch.stack(run.residuals) > 0).sum(0) if run.residuals else torch.zeros_like(statuses[0])
         ctx.trace.summary.update(
             {
                 "h_start": run.h_start,
@@ -744,11 +761,11 @@ class CBFFM(SamplerCallback):
                 "discrete_bound": start_level * (1.0 - self.alpha * ctx.dtau) ** k_active
                 if self.alpha * ctx.dtau < 1
                 else torch.full_like(h_end, float("nan")),
-                "cbf_relaxed_steps": (statuses == RELAXED).sum(0),
-                "cbf_singular_steps": (statuses == SINGULAR).sum(0),
+                "cbf_relaxed_steps": run.relaxed,
+                "cbf_singular_steps": run.singular,
                 "cbf_braked_steps": run.braked,
                 "cbf_pulled_steps": run.pulled,
-                "cbf_unmet_steps": unmet,
+                "cbf_unmet_steps": run.unmet,
                 "cbf_certified": torch.zeros_like(h_end, dtype=torch.bool) if run.exact_last is None
                 else run.exact_last >= 0,
                 "cbf_condition": self.condition,
@@ -775,17 +792,19 @@ class _Run:
     h_start: torch.Tensor | None = None  # h of the noise (B,)
     h_tau_s: torch.Tensor | None = None
     decay: torch.Tensor = None  # empirical worst-case decay rate M of h before τ_s (Theorem 3)
-    statuses: list[torch.Tensor] = field(default_factory=list)  # each active step's QP status (B,)
-    residuals: list[torch.Tensor] = field(default_factory=list)  # each discrete step's unmet target (B,)
-    braked: torch.Tensor = None
+    relaxed: torch.Tensor = None  # (B,) counts of the active steps whose QP relaxed its barrier row,
+    singular: torch.Tensor = None  # ... whose ∇h vanished (Corollary 1),
+    unmet: torch.Tensor = None  # ... whose target stayed unmet (discrete condition),
+    braked: torch.Tensor = None  # ... that were slowed down towards holding the state
     pulled: torch.Tensor = None  # (B,) steps whose overshooting correction was pulled back (:meth:`CBFFM._pull_back`)
     optimal: torch.Tensor = None  # (B,) OPTIMAL: the status of a step that needed no solve
     h_hold: tuple[torch.Tensor, torch.Tensor] | None = None  # soft-min and exact level of the chunk holding the state
     aims: tuple[torch.Tensor, torch.Tensor] | None = None  # the last cut target and its distance forms (B, m, 1)
     exact_last: torch.Tensor | None = None  # exact min over waypoints and barriers of the returned chunk
-    end: tuple[torch.Tensor, torch.Tensor] | None = None  # z + vΔτ at the last step and its values (B, m·H)
+    end: tuple[torch.Tensor, ...] | None = None  # z + vΔτ at the last step, its h and its exact minimum (B,)
     recovering: torch.Tensor = None  # (B,) chunks held on their prediction at the margin (discrete condition)
     held: bool = False  # whether every chunk is recovering
+    ever_recovering: bool = False  # whether any chunk is
     active_steps: int = 0
     warm: tuple | None = None  # the QP's last active set
     qp: ChunkQP | None = None  # this step's QP: with the box at the last step, without it before
@@ -795,21 +814,22 @@ class _Run:
 
     def __post_init__(self) -> None:
         self.decay = self.zero
-        self.inactive = torch.zeros_like(self.zero, dtype=torch.bool)
-        self.braked = torch.zeros_like(self.zero, dtype=torch.long)
-        self.pulled = torch.zeros_like(self.zero, dtype=torch.long)
+        self.inactive = self.recovering = torch.zeros_like(self.zero, dtype=torch.bool)  # both replaced, never written
+        # the counters, separate rows of one allocation (each replaced, never written in place)
+        self.relaxed, self.singular, self.unmet, self.braked, self.pulled = torch.zeros(
+            5, *self.zero.shape, dtype=torch.long, device=self.zero.device).unbind(0)
         self.optimal = torch.full_like(self.zero, OPTIMAL, dtype=torch.long)
-        self.recovering = torch.zeros_like(self.zero, dtype=torch.bool)
 
-    def settle(self, h_before: torch.Tensor, h_tau_s: torch.Tensor | None, trace: SampleTrace, dtau: float) -> None:
-        """h of the iterates z_0 … z_{k_s − 1} before τ_s (``h_before`` (k_s, B)) and at τ_s (None: never active):
-        h_start, each inactive step's trace ``h`` and M = max(0, max_k −(h_k − h_{k−1})/Δτ) (Theorem 3)."""
-        for k, h_k in enumerate(h_before):
-            trace.steps[k]["h"] = h_k
-        seq = h_before if h_tau_s is None else torch.cat([h_before, h_tau_s[None]])
-        self.h_start, self.h_tau_s, self.pending = seq[0], h_tau_s, []
-        if len(seq) > 1:
-            self.decay = torch.relu(-torch.diff(seq, dim=0) / dtau).amax(0)
+    def settle(self, seq: torch.Tensor, active: bool, trace: SampleTrace, dtau: float) -> None:
+        """h of the iterates z_0 … z_{k_s − 1} before τ_s, then of z_{k_s} at τ_s if ``active`` (``seq``: (k_s + 1, B),
+        else (k_s, B)): h_start, each inactive step's trace ``h`` and M = max(0, max_k −(h_k − h_{k−1})/Δτ)
+        (Theorem 3; computed as max(0, min_k (h_k − h_{k−1}) / −Δτ), the same values)."""
+        levels = seq.unbind(0)
+        for k in range(len(levels) - active):
+            trace.steps[k]["h"] = levels[k]
+        self.h_start, self.h_tau_s, self.pending = levels[0], levels[-1] if active else None, []
+        if len(levels) > 1:
+            self.decay = torch.relu(torch.diff(seq, dim=0).amin(0) / -dtau)
 
 
 def _finite_number(x: object) -> bool:
