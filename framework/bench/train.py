@@ -44,6 +44,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--stream-cache-mb", type=float, default=256.0, help="with --frames: train.stream_cache_mb (per worker)"
     )
+    parser.add_argument(
+        "--stream-decoded-mb", type=float, default=1024.0,
+        help="with --frames: train.stream_decoded_mb (decoded frames kept, per worker)",
+    )
     parser.add_argument("--recipe", default="so101_pick_place", help="with --frames: the recipe fitted")
 
 
@@ -130,8 +134,8 @@ def run_fit(args: argparse.Namespace) -> dict:
         values = getattr(args, name)
         if min(values if isinstance(values, list) else [values]) < 1:
             raise ValueError(f"--{name.replace('_', '-')}={values}: must be >= 1")
-    for name in ("workers", "stream_cache_mb"):
-        if getattr(args, name) < 0:
+    for name in ("workers", "stream_cache_mb", "stream_decoded_mb"):
+        if not getattr(args, name) >= 0:
             raise ValueError(f"--{name.replace('_', '-')}={getattr(args, name)}: must be >= 0")
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -146,7 +150,7 @@ def run_fit(args: argparse.Namespace) -> dict:
             for mode in args.modes:
                 print(f"fit {args.recipe} on {frames} frames ({mode}) ...", file=sys.stderr, flush=True)
                 row = {"frames": frames, "data": mode, "workers": args.workers, "dataset_mib": size / 2**20,
-                       "stream_cache_mb": args.stream_cache_mb}
+                       "stream_cache_mb": args.stream_cache_mb, "stream_decoded_mb": args.stream_decoded_mb}
                 rows.append({**row, **_probe_fit(args, root, Path(tmp) / f"run_{frames}_{mode}", mode == "cache",
                                                  prefetch=mode != "stream_sync")})
     return {
@@ -169,6 +173,7 @@ def _probe_fit(args: argparse.Namespace, root: Path, out: Path, cache: bool, pre
         "train.prefetch": str(prefetch).lower(),
         "train.num_workers": args.workers,
         "train.stream_cache_mb": args.stream_cache_mb,
+        "train.stream_decoded_mb": args.stream_decoded_mb,
         "train.checkpoint_every": 0,
     }
     argv = ["fit", args.recipe, "--dataset", str(root), "--out", str(out), "--overwrite", "--no-progress"]
@@ -196,12 +201,13 @@ def format_table(result: dict) -> str:
     if "fit" in result:
         lines = [
             f"fit {result['recipe']} on {result['device']}, batch {result['batch_size']}, {result['steps']} steps",
-            "  frames  data         workers  cache MB  dataset MiB  peak RSS MiB  peak PSS MiB  first step s"
-            "  samples/s",
+            "  frames  data         workers  cache MB  decoded MB  dataset MiB  peak RSS MiB  peak PSS MiB"
+            "  first step s  samples/s",
         ]
         for r in result["fit"]:
             lines.append(
                 f"  {r['frames']:6d}  {r['data']:11}  {r['workers']:7d}  {r['stream_cache_mb']:8.0f}  "
+                f"{r['stream_decoded_mb']:10.0f}  "
                 f"{r['dataset_mib']:11.0f}  {r['peak_rss_mib']:12.0f}  {r['peak_pss_mib']:12.0f}  "
                 f"{r['first_step_s']:12.1f}  {r['samples_per_s']:9.1f}"
             )

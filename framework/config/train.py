@@ -19,9 +19,10 @@ class TrainConfig:
     samples. ``val_fraction`` of the episodes (at least one when > 0) is held out.
     ``cache`` decodes the dataset once into memory (images as uint8; fast on CPU, memory grows
     with the frames); ``cache: false`` streams it (:class:`barrierflow.training.streaming.
-    StreamedDataset`: images decoded per item, ``stream_cache_mb`` of encoded row groups kept
-    per worker), so memory stays flat in the number of frames; with ``prefetch`` and no workers a
-    background thread fetches the next streamed batches while the step runs.
+    StreamedDataset`: images decoded per item, ``stream_cache_mb`` of encoded row groups and
+    ``stream_decoded_mb`` of decoded frames kept per worker), so memory stays flat in the number of
+    frames; with ``prefetch`` and no workers a background thread fetches the next streamed batches
+    while the step runs.
     """
 
     dataset: str | None = None
@@ -40,6 +41,7 @@ class TrainConfig:
     num_workers: int = 0
     cache: bool = True
     stream_cache_mb: float = 256.0
+    stream_decoded_mb: float = 1024.0
     prefetch: bool = True
     val_fraction: float = 0.1
     val_every: int = 250
@@ -60,8 +62,9 @@ class TrainConfig:
                 raise ConfigError(f"train.{name}={getattr(self, name)}: must be >= 0 (0 disables)")
         if self.lr <= 0:
             raise ConfigError(f"train.lr={self.lr}: must be > 0")
-        if self.stream_cache_mb < 0:
-            raise ConfigError(f"train.stream_cache_mb={self.stream_cache_mb}: must be >= 0")
+        for name in ("stream_cache_mb", "stream_decoded_mb"):
+            if not getattr(self, name) >= 0:  # NaN too
+                raise ConfigError(f"train.{name}={getattr(self, name)}: must be >= 0")
         if not 0 <= self.val_fraction < 1:
             raise ConfigError(f"train.val_fraction={self.val_fraction}: must be in [0, 1)")
         if self.grad_clip is not None and self.grad_clip <= 0:

@@ -44,6 +44,7 @@ RESUME_SAFE = (
     "train.num_workers",
     "train.cache",
     "train.stream_cache_mb",
+    "train.stream_decoded_mb",
     "train.prefetch",
 )
 
@@ -199,7 +200,8 @@ def fit_recipe(recipe: Recipe, out: str | Path, resume: bool) -> dict[str, Any] 
         train, val = load_datasets(meta, module.delta_indices(), tc.val_fraction)
         train, val = CachedDataset(train), (CachedDataset(val) if val is not None else None)
     else:
-        train, val = streamed_datasets(meta, module.delta_indices(), tc.val_fraction, tc.stream_cache_mb)
+        train, val = streamed_datasets(meta, module.delta_indices(), tc.val_fraction, tc.stream_cache_mb,
+                                       tc.stream_decoded_mb)
     logger = None
     callbacks: list[Any] = []
     if rank == 0:

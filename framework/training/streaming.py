@@ -4,9 +4,12 @@ Numeric columns (state, actions, indices: a few dozen bytes a frame) are read on
 pyarrow; images stay in the parquet files and are decoded per item from the row group that
 holds them, every camera of a row group in one read (a miss reads the whole row group: the
 read, not the decoding, dominates a miss). The encoded images of recently used row groups are
-kept in an LRU cache bounded by ``cache_mb`` (per DataLoader worker). Items are what ``LeRobotDataset[i]``
-returns (delta-indexed features clamped to the episode, ``<key>_is_pad``, the task string),
-images as float CHW in [0, 1].
+kept in an LRU cache bounded by ``cache_mb``, and decoded frames (uint8, as the in-memory cache keeps
+them) up to ``decoded_mb``: the first frames read are kept, since training samples every frame alike
+(an eviction would not raise the hit rate), so a dataset whose images fit trains at the in-memory
+rate after its first epoch, and a larger one still has flat memory. Both are per DataLoader worker.
+Items are what ``LeRobotDataset[i]`` returns (delta-indexed features clamped to the episode,
+``<key>_is_pad``, the task string), images as float CHW in [0, 1].
 """
 
 from __future__ import annotations
@@ -26,14 +29,16 @@ class StreamedDataset(torch.utils.data.Dataset):
     with ``delta_indices`` (``{feature: [frame offsets]}``) as LeRobot applies them."""
 
     def __init__(
-        self, meta: Any, episodes: list[int], delta_indices: dict[str, list[int]] | None, cache_mb: float = 256
+        self, meta: Any, episodes: list[int], delta_indices: dict[str, list[int]] | None, cache_mb: float = 256,
+        decoded_mb: float = 0,
     ) -> None:
         import pyarrow.parquet as pq
 
         if meta.video_keys:
             raise ValueError(f"StreamedDataset: video features {meta.video_keys} are not supported; use train.cache")
-        if cache_mb < 0:
-            raise ValueError(f"cache_mb={cache_mb}: must be >= 0")
+        for name, value in (("cache_mb", cache_mb), ("decoded_mb", decoded_mb)):
+            if not value >= 0:  # NaN too
+                raise ValueError(f"{name}={value}: must be >= 0")
         self.meta, self.root = meta, Path(meta.root)
         self.deltas = {k: np.asarray(v, dtype=np.int64) for k, v in (delta_indices or {}).items()}
         self.image_keys = list(meta.image_keys)
@@ -42,6 +47,7 @@ class StreamedDataset(torch.utils.data.Dataset):
             if f["dtype"] not in ("image", "video", "string") and k not in _INDEX_COLUMNS
         ]
         self.cache_bytes = int(cache_mb * 2**20)
+        self.decoded_bytes = int(decoded_mb * 2**20)
         wanted = set(episodes)
         numeric: dict[str, list[np.ndarray]] = {k: [] for k in (*_INDEX_COLUMNS, *self.numeric_keys)}
         self._where: list[tuple[int, int, int]] = []  # row -> (file, row group, offset in it)
@@ -66,6 +72,8 @@ class StreamedDataset(torch.utils.data.Dataset):
         self._tasks = {int(i): name for name, i in zip(meta.tasks.index, meta.tasks["task_index"], strict=True)}
         self._cache: OrderedDict[tuple[int, int], dict[str, Any]] = OrderedDict()
         self._cached = 0
+        self._decoded: dict[int, dict[str, torch.Tensor]] = {}  # row -> {camera: uint8 CHW}
+        self._decoded_held = 0
         self._files: dict[int, Any] = {}
 
     def __len__(self) -> int:
@@ -82,11 +90,22 @@ class StreamedDataset(torch.utils.data.Dataset):
             item[key] = torch.as_tensor(c[key][self._row_of[np.clip(want, start, end - 1)]])
             item[f"{key}_is_pad"] = torch.as_tensor((want < start) | (want >= end))
         if self.image_keys:
-            fi, rg, offset = self._where[r]
-            for key, encoded in self._row_group_images(fi, rg).items():
-                item[key] = _decode(encoded[offset].as_py())
+            for key, image in self._frame_images(r).items():
+                item[key] = image.float().div_(255)
         item["task"] = self._tasks[int(c["task_index"][r])]
         return item
+
+    def _frame_images(self, r: int) -> dict[str, torch.Tensor]:
+        """Row ``r``'s images as uint8 CHW, decoded once while ``decoded_mb`` has room for them."""
+        images = self._decoded.get(r)
+        if images is None:
+            fi, rg, offset = self._where[r]
+            images = {key: _decode(encoded[offset].as_py()) for key, encoded in self._row_group_images(fi, rg).items()}
+            size = sum(im.nbytes for im in images.values())
+            if self._decoded_held + size <= self.decoded_bytes:
+                self._decoded[r] = images
+                self._decoded_held += size
+        return images
 
     def _row_group_images(self, fi: int, rg: int) -> dict[str, Any]:
         """``{camera: pyarrow binary array}`` of the encoded images in row group ``rg`` of file
@@ -111,9 +130,10 @@ class StreamedDataset(torch.utils.data.Dataset):
         return images
 
     def __getstate__(self) -> dict[str, Any]:
-        """DataLoader workers start with an empty cache and their own file handles."""
+        """DataLoader workers start with empty caches and their own file handles."""
         state = dict(self.__dict__)
         state["_cache"], state["_cached"], state["_files"] = OrderedDict(), 0, {}
+        state["_decoded"], state["_decoded_held"] = {}, 0
         return state
 
 
@@ -123,11 +143,11 @@ def _nbytes(images: dict[str, Any]) -> int:
 
 
 def _decode(encoded: bytes) -> torch.Tensor:
-    """An encoded (PNG) image as float CHW RGB in [0, 1]; lossless, so PIL's pixels."""
+    """An encoded (PNG) image as uint8 CHW RGB; lossless, so PIL's pixels."""
     from torchvision.io import ImageReadMode, decode_image
 
     data = torch.frombuffer(bytearray(encoded), dtype=torch.uint8)
-    return decode_image(data, mode=ImageReadMode.RGB).float().div_(255)
+    return decode_image(data, mode=ImageReadMode.RGB)
 
 
 def _column_array(column: Any) -> np.ndarray:
@@ -141,11 +161,12 @@ def _column_array(column: Any) -> np.ndarray:
 
 
 def streamed_datasets(
-    meta: Any, delta_indices: dict[str, list[int]], val_fraction: float, cache_mb: float = 256
+    meta: Any, delta_indices: dict[str, list[int]], val_fraction: float, cache_mb: float = 256, decoded_mb: float = 0
 ) -> tuple[StreamedDataset, StreamedDataset | None]:
-    """``(train, val)`` with the episode split of :func:`~barrierflow.training.lerobot_data.load_datasets`."""
+    """``(train, val)`` with the episode split of :func:`~barrierflow.training.lerobot_data.load_datasets`; the
+    validation set reads a few batches, so it keeps no decoded frames."""
     from barrierflow.training.lerobot_data import split_episodes
 
     train_eps, val_eps = split_episodes(meta.total_episodes, val_fraction)
-    train = StreamedDataset(meta, train_eps, delta_indices, cache_mb)
+    train = StreamedDataset(meta, train_eps, delta_indices, cache_mb, decoded_mb)
     return train, (StreamedDataset(meta, val_eps, delta_indices, cache_mb) if val_eps else None)

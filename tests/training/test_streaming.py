@@ -9,21 +9,25 @@ from barrierflow.training.lerobot_data import load_datasets, open_metadata, spli
 from barrierflow.training.streaming import StreamedDataset
 
 
-@pytest.mark.parametrize("cache_mb", [0, 64])
-def test_items_match_lerobot(reach_root, cache_mb):
+@pytest.mark.parametrize(("cache_mb", "decoded_mb"), [(0, 0), (64, 0), (0, 64)])
+def test_items_match_lerobot(reach_root, cache_mb, decoded_mb):
     """Bug caught: wrong rows (episode split, row groups), delta indices not clamped to the
     episode or wrong padding flags, images decoded in another layout or scale, a cache that
-    returns another row group's images."""
+    returns another row group's images, a kept decoded frame that is another row's or that an
+    item's in-place use changed (each pick is read twice)."""
     meta = open_metadata(reach_root)
     deltas = {"action": [0, 1, 2, 5], "observation.state": [-1, 0]}
     train_eps, val_eps = split_episodes(meta.total_episodes, 0.25)
     truth, val_truth = load_datasets(meta, deltas, 0.25)
     for eps, ref in ((train_eps, truth), (val_eps, val_truth)):
-        ours = StreamedDataset(meta, eps, deltas, cache_mb=cache_mb)
+        ours = StreamedDataset(meta, eps, deltas, cache_mb=cache_mb, decoded_mb=decoded_mb)
         assert len(ours) == len(ref)
         g = torch.Generator().manual_seed(0)
         picks = [0, len(ref) - 1, *torch.randint(0, len(ref), (25,), generator=g).tolist()]
-        for i in picks:
+        for i in picks + picks:
+            if decoded_mb:
+                for key in meta.image_keys:
+                    ours[i][key].mul_(0.5)  # a caller's in-place change must not reach the kept frame
             a, b = ours[i], ref[i]
             assert set(a) == set(b), set(a) ^ set(b)
             for k, v in b.items():
@@ -38,6 +42,8 @@ def test_rejects_bad_arguments(reach_root):
     meta = open_metadata(reach_root)
     with pytest.raises(ValueError, match="cache_mb"):
         StreamedDataset(meta, [0], {}, cache_mb=-1)
+    with pytest.raises(ValueError, match="decoded_mb"):
+        StreamedDataset(meta, [0], {}, decoded_mb=float("nan"))
 
 
 def test_fit_streamed_trains_like_cached(reach_root, tmp_path):
@@ -96,3 +102,25 @@ def test_cache_stays_within_its_bound(camera_root):
 
 def _held(images: dict) -> int:
     return sum(a.nbytes for a in images.values())
+
+
+def test_decoded_frames_stay_within_their_bound(camera_root):
+    """Bug caught: kept decoded frames that grow past ``decoded_mb`` or miscount what they hold, frames kept that
+    are another row's (checked against an uncached read), or kept frames carried to DataLoader workers."""
+    import pickle
+
+    meta = open_metadata(camera_root)
+    reference = StreamedDataset(meta, list(range(meta.total_episodes)), {}, cache_mb=0)
+    frame_bytes = sum(reference._frame_images(0)[k].nbytes for k in meta.image_keys)
+    ds = StreamedDataset(meta, list(range(meta.total_episodes)), {}, cache_mb=0, decoded_mb=10.5 * frame_bytes / 2**20)
+    g = torch.Generator().manual_seed(0)
+    for i in torch.randperm(len(ds), generator=g)[:40].tolist():
+        a, b = ds[i], reference[i]
+        for k in meta.image_keys:
+            assert torch.equal(a[k], b[k]), (i, k)
+        assert ds._decoded_held == frame_bytes * len(ds._decoded) <= ds.decoded_bytes
+    assert len(ds._decoded) == 10  # full, and nothing past the bound
+    kept = ds._decoded.items()
+    assert all(torch.equal(im[k], reference._frame_images(r)[k]) for r, im in kept for k in meta.image_keys)
+    worker = pickle.loads(pickle.dumps(ds))
+    assert not worker._decoded and worker._decoded_held == 0
