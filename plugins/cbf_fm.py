@@ -320,18 +320,19 @@ class CBFFM(SamplerCallback):
             t1 = time.perf_counter()
             values = self._values(torch.cat(chunks), kin)
             soft, exact = self._levels(values.view(-1, B, values.shape[-1]))  # (rows, B)
+            softs, exacts = soft.unbind(0), exact.unbind(0)  # the rows, without an indexing operation each
             if end is not None:
-                run.end = end, soft[-1], exact[-1]
+                run.end = end, softs[-1], exacts[-1]
             run.kin_s += time.perf_counter() - t1
-            h = soft[k]
+            h = softs[k]
             self._settle(run, ctx, kin, h, soft[:k + 1])
             # Read on the host (the discrete step syncs anyway): a step with no chunk inside the barrier, the
             # usual case, skips the pass-through test and the recovery masks (the same values).
             inside = h < 0
             any_inside = bool(inside.any())
-            passing = (self._passing_through(run, q, dq, h, ctx, kin, start, x1=(x1, soft[k + 1]), inside=inside)
+            passing = (self._passing_through(run, q, dq, h, ctx, kin, start, x1=(x1, softs[k + 1]), inside=inside)
                        if any_inside else run.inactive)
-            base_levels = (base, soft[k + 2], exact[k + 2])  # skipped: the prediction's (read only for passing chunks)
+            base_levels = (base, softs[k + 2], exacts[k + 2])  # (row k + 1 is read by the pass-through test only)
         run.active_steps += 1
         # Whether a chunk passes through (the continuous step assumes so): the uniform masks skip their selections.
         any_passing = self.condition == "continuous" or (any_inside and bool(passing.any()))
@@ -347,7 +348,7 @@ class CBFFM(SamplerCallback):
             recovering = run.recovering & ~passing if any_passing else run.recovering
             result, y, residual, solve_s = self._discrete_step(
                 run, ctx, kin, q, h, y0, recovering, passing, start, cuts, free, base_levels,
-                exact[ahead_row] if self._hold_ahead else None, solve_s, any_passing, run.ever_recovering)
+                exacts[ahead_row] if self._hold_ahead else None, solve_s, any_passing, run.ever_recovering)
         if result.status is not run.optimal:  # a step that solved nothing is OPTIMAL: nothing to count
             run.relaxed = run.relaxed + (result.status == RELAXED)
             run.singular = run.singular + (result.status == SINGULAR)

@@ -1,6 +1,7 @@
 """``python -m barrierflow.bench.fit_probe fit RECIPE ...``: ``barrierflow fit`` in this process,
 watched for ``bench train --frames``: resident memory of the process and its DataLoader workers
-(sampled from /proc) and the wall-clock (epoch) time of every optimizer step. Prints one line
+(sampled from /proc) and the wall-clock (epoch) time of every optimizer step (the rate over all steps and over
+the second half). Prints one line
 ``FIT_PROBE {json}`` on stderr at the end."""
 
 from __future__ import annotations
@@ -89,6 +90,9 @@ def main(argv: list[str]) -> int:
         "steps": len(steps),
         "first_step_time": steps[0] if steps else None,
         "steps_per_s": (len(steps) - 1) / (steps[-1] - steps[0]) if len(steps) > 1 else None,
+        # the second half alone: the steady rate once caches filled during the first epochs
+        "late_steps_per_s": (len(steps) - 1 - len(steps) // 2) / (steps[-1] - steps[len(steps) // 2])
+        if len(steps) > 3 else None,
         "peak_rss_mib": max(watch.peak_rss / 2**20, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024),
         "peak_pss_mib": watch.peak_pss / 2**20,
     }

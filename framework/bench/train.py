@@ -193,6 +193,7 @@ def _probe_fit(args: argparse.Namespace, root: Path, out: Path, cache: bool, pre
         "peak_pss_mib": report["peak_pss_mib"],
         "first_step_s": report["first_step_time"] - launched,
         "samples_per_s": report["steps_per_s"] * args.batch_size,
+        "late_samples_per_s": report["late_steps_per_s"] * args.batch_size if report["late_steps_per_s"] else None,
     }
 
 
@@ -202,14 +203,14 @@ def format_table(result: dict) -> str:
         lines = [
             f"fit {result['recipe']} on {result['device']}, batch {result['batch_size']}, {result['steps']} steps",
             "  frames  data         workers  cache MB  decoded MB  dataset MiB  peak RSS MiB  peak PSS MiB"
-            "  first step s  samples/s",
+            "  first step s  samples/s  2nd half",
         ]
         for r in result["fit"]:
             lines.append(
                 f"  {r['frames']:6d}  {r['data']:11}  {r['workers']:7d}  {r['stream_cache_mb']:8.0f}  "
                 f"{r['stream_decoded_mb']:10.0f}  "
                 f"{r['dataset_mib']:11.0f}  {r['peak_rss_mib']:12.0f}  {r['peak_pss_mib']:12.0f}  "
-                f"{r['first_step_s']:12.1f}  {r['samples_per_s']:9.1f}"
+                f"{r['first_step_s']:12.1f}  {r['samples_per_s']:9.1f}  {r['late_samples_per_s'] or float('nan'):8.1f}"
             )
         return "\n".join(lines)
     lines = [

@@ -17,12 +17,13 @@ class TrainConfig:
     ``dataset.out``/``dataset.root``); ``repo_id`` its id (default: the directory name).
     ``steps`` counts optimizer steps; one step sees ``batch_size * accumulate * devices``
     samples. ``val_fraction`` of the episodes (at least one when > 0) is held out.
-    ``cache`` decodes the dataset once into memory (images as uint8; fast on CPU, memory grows
-    with the frames); ``cache: false`` streams it (:class:`barrierflow.training.streaming.
+    ``cache: true`` decodes the dataset once into memory (images as uint8; memory grows with the
+    frames); ``cache: false`` streams it (:class:`barrierflow.training.streaming.
     StreamedDataset`: images decoded per item, ``stream_cache_mb`` of encoded row groups and
     ``stream_decoded_mb`` of decoded frames kept per worker), so memory stays flat in the number of
     frames; with ``prefetch`` and no workers a background thread fetches the next streamed batches
-    while the step runs.
+    while the step runs. ``auto`` (the default) streams datasets with image features and caches the
+    others (numeric columns: a few dozen bytes a frame).
     """
 
     dataset: str | None = None
@@ -39,7 +40,7 @@ class TrainConfig:
     seed: int = 0
     devices: int = 1
     num_workers: int = 0
-    cache: bool = True
+    cache: bool | Literal["auto"] = "auto"
     stream_cache_mb: float = 256.0
     stream_decoded_mb: float = 1024.0
     prefetch: bool = True

@@ -49,6 +49,14 @@ RESUME_SAFE = (
 )
 
 
+def cache_in_memory(cache: bool | str, meta: Any) -> bool:
+    """``train.cache`` resolved for dataset ``meta``: ``auto`` streams image datasets (their decoded frames would
+    grow memory with the frames) and caches the rest, and videos, which streaming does not read."""
+    if cache != "auto":
+        return bool(cache)
+    return not meta.image_keys or bool(meta.video_keys)
+
+
 def optim_settings(train: Any, defaults: OptimSettings) -> OptimSettings:
     """The recipe's optimiser settings (``train.lr``, ``weight_decay``, warm-up, cosine decay over
     the remaining steps) on top of a module's own ``defaults`` (betas, eps, ...)."""
@@ -196,7 +204,8 @@ def fit_recipe(recipe: Recipe, out: str | Path, resume: bool) -> dict[str, Any] 
     check_dataset_robot(recipe, meta)
     checkpoint = latest_checkpoint(out_dir) if resume else None
     module = build_module(recipe, meta)
-    if tc.cache:
+    cached = cache_in_memory(tc.cache, meta)
+    if cached:
         train, val = load_datasets(meta, module.delta_indices(), tc.val_fraction)
         train, val = CachedDataset(train), (CachedDataset(val) if val is not None else None)
     else:
@@ -228,7 +237,7 @@ def fit_recipe(recipe: Recipe, out: str | Path, resume: bool) -> dict[str, Any] 
         log_every=tc.log_every,
         seed=tc.seed,
         num_workers=tc.num_workers,
-        prefetch=tc.prefetch and not tc.cache and tc.num_workers == 0,  # streamed items decode during the step
+        prefetch=tc.prefetch and not cached and tc.num_workers == 0,  # streamed items decode during the step
         optim=optim_settings(tc, module.optim),
     )
     try:

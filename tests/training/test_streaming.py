@@ -124,3 +124,18 @@ def test_decoded_frames_stay_within_their_bound(camera_root):
     assert all(torch.equal(im[k], reference._frame_images(r)[k]) for r, im in kept for k in meta.image_keys)
     worker = pickle.loads(pickle.dumps(ds))
     assert not worker._decoded and worker._decoded_held == 0
+
+
+def test_auto_streams_image_datasets_only(reach_root):
+    """Bug caught: the default ``train.cache: auto`` caching an image dataset in memory (memory that grows with the
+    frames), streaming one that has only numeric columns, or streaming videos, which streaming cannot read."""
+    from types import SimpleNamespace
+
+    from barrierflow.training.fit import cache_in_memory
+
+    meta = open_metadata(reach_root)
+    assert meta.image_keys and not meta.video_keys
+    assert cache_in_memory("auto", meta) is False
+    assert cache_in_memory(True, meta) is True and cache_in_memory(False, meta) is False
+    assert cache_in_memory("auto", SimpleNamespace(image_keys=[], video_keys=[])) is True
+    assert cache_in_memory("auto", SimpleNamespace(image_keys=["cam"], video_keys=["cam"])) is True
