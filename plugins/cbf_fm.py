@@ -18,7 +18,7 @@ from barrierflow.flow.trace import SampleTrace
 from barrierflow.kinematics import Kinematics
 from barrierflow.plugins.aggregate import chunk_barrier, chunk_barrier_by_barrier, chunk_barrier_value, soft_min
 from barrierflow.plugins.barriers.base import Barrier, Barriers
-from barrierflow.plugins.qp import OPTIMAL, RELAXED, SINGULAR, ChunkQP, CutRows, QPResult, project_halfspace
+from barrierflow.plugins.qp import RELAXED, SINGULAR, ChunkQP, CutRows, QPResult, project_halfspace
 from barrierflow.plugins.terms import Smoothing, VelocityBox
 
 MAX_KAPPA = 1e12  #: largest LSE sharpness κ (``eq_log_exp``) whose κ·h stays finite for any sane barrier value
@@ -256,7 +256,9 @@ class CBFFM(SamplerCallback):
             box_steps = tuple(b * self.box.dt for b in self.box.bounds(ctx.action_space.dim))
             if self.box.from_state and ctx.robot_state is None:
                 raise ValueError("VelocityBox(from_state=True): pass robot_state= to Sampler.sample")
-        self._kin(ctx).check_q(ctx.action_space.to_physical(ctx.z))  # fail before the first step
+        kin, space = self._kin(ctx), ctx.action_space
+        if ctx.z.shape[-1] != space.policy_dim or space.dim != kin.dof:  # fail before the first step, naming it
+            kin.check_q(space.to_physical(ctx.z))
         first_active = next((k for k in range(ctx.num_steps) if k * ctx.dtau >= self.tau_s - 1e-9), ctx.num_steps)
         zero = torch.zeros(ctx.batch_size, dtype=torch.float64, device=ctx.z.device)
         ctx.scratch[self._scratch_key] = _Run(first_active, box_steps, zero)
@@ -341,11 +343,12 @@ class CBFFM(SamplerCallback):
             result, y, residual, solve_s = self._continuous_step(run, ctx, q, h, grad, y0, recovering, passing, start,
                                                                  centre)
         else:  # once unsafe, a chunk is held on its prediction to the end
+            staying = ~passing if any_passing else None
             if self.recovery == "finite_time" and any_inside:  # else no chunk turns recovering at this step
-                run.recovering = run.recovering | (inside & ~passing if any_passing else inside)
+                run.recovering = run.recovering | (inside if staying is None else inside & staying)
                 count = int(run.recovering.sum())
                 run.held, run.ever_recovering = count == B, count > 0
-            recovering = run.recovering & ~passing if any_passing else run.recovering
+            recovering = run.recovering if staying is None else run.recovering & staying
             result, y, residual, solve_s = self._discrete_step(
                 run, ctx, kin, q, h, y0, recovering, passing, start, cuts, free, base_levels,
                 exacts[ahead_row] if self._hold_ahead else None, solve_s, any_passing, run.ever_recovering)
@@ -816,10 +819,10 @@ class _Run:
     def __post_init__(self) -> None:
         self.decay = self.zero
         self.inactive = self.recovering = torch.zeros_like(self.zero, dtype=torch.bool)  # both replaced, never written
-        # the counters, separate rows of one allocation (each replaced, never written in place)
-        self.relaxed, self.singular, self.unmet, self.braked, self.pulled = torch.zeros(
-            5, *self.zero.shape, dtype=torch.long, device=self.zero.device).unbind(0)
-        self.optimal = torch.full_like(self.zero, OPTIMAL, dtype=torch.long)
+        # the counters and the status of a step that solved nothing (OPTIMAL is 0): separate rows of one allocation,
+        # each replaced, never written in place
+        self.relaxed, self.singular, self.unmet, self.braked, self.pulled, self.optimal = torch.zeros(
+            6, *self.zero.shape, dtype=torch.long, device=self.zero.device).unbind(0)
 
     def settle(self, seq: torch.Tensor, active: bool, trace: SampleTrace, dtau: float) -> None:
         """h of the iterates z_0 … z_{k_s − 1} before τ_s, then of z_{k_s} at τ_s if ``active`` (``seq``: (k_s + 1, B),

@@ -10,6 +10,7 @@ import torch
 from barrierflow.flow import Sampler, SamplerCallback
 from barrierflow.kinematics import PointKinematics
 from barrierflow.plugins import CBFFM, SphereBarrier, WallBarrier
+from barrierflow.plugins.qp import OPTIMAL
 
 H = 16
 LINE = torch.stack([torch.linspace(-2, 2, H), torch.linspace(1.0, 3.0, H)], -1).double()
@@ -246,6 +247,11 @@ def test_end_levels_are_those_of_the_returned_chunk(shifted):
     callbacks = [cb, Shift()] if shifted else [cb]
     z, trace = Sampler(lambda z, tau, c: (far - z) / (1 - tau.view(-1, 1, 1)), 5, callbacks=callbacks).sample(z0=z0)
     assert not any(bool(s["active"].any()) for s in trace.steps)
+    active = [s for s in trace.steps if s["tau"] >= TAU_S]
+    assert active and all((s["qp_status"] == OPTIMAL).all() and s["cbf_cuts"] == 0 for s in active)
+    for counter in ("cbf_relaxed_steps", "cbf_singular_steps", "cbf_unmet_steps", "cbf_braked_steps"):
+        assert (trace.summary[counter] == 0).all(), counter
+    assert trace.summary["cbf_certified"].all()
     torch.testing.assert_close(trace.summary["h_end"], chunk_h(z, "sphere"), rtol=0, atol=1e-12)
     torch.testing.assert_close(trace.summary["min_h_end"], waypoint_h(z, "sphere").amin(1), rtol=0, atol=1e-12)
 
