@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -27,10 +28,13 @@ class EnvConfig:
     max_episode_steps: int = 0  # 0: the scene's default
     scenarios: list[str] = field(default_factory=list)  # so101_pick_place: delayed, distractor
     move_delay_s: float = 0.8  # so101_pick_place, delayed: when the target is moved out
+    # What the policy and the filters see (barrierflow.sim.sensing; the safety metric stays MuJoCo's true state):
+    sensing_latency: int = 0  # control steps the whole observation lags behind the simulator
+    state_noise: float = 0.0  # std of Gaussian noise on the measured joint state (action units), seeded per episode
     kwargs: dict[str, Any] = field(default_factory=dict)
 
     def validate(self) -> None:
-        """Known robot and scene, matching each other; positive rates and sizes."""
+        """Known robot and scene, matching each other; positive rates and sizes; sensing in range."""
         robots = sorted(set(SCENES.values()))
         if self.robot and self.robot not in robots:
             raise ConfigError(f"env.robot={self.robot!r}: unknown robot; known robots: {robots}")
@@ -50,6 +54,10 @@ class EnvConfig:
             raise ConfigError(f"env.image_size={list(self.image_size)}: expected 8..1024 pixels")
         if self.max_episode_steps < 0:
             raise ConfigError(f"env.max_episode_steps={self.max_episode_steps}: must be >= 0")
+        if self.sensing_latency < 0:
+            raise ConfigError(f"env.sensing_latency={self.sensing_latency}: expected control steps >= 0")
+        if not math.isfinite(self.state_noise) or self.state_noise < 0.0:
+            raise ConfigError(f"env.state_noise={self.state_noise}: expected a finite std >= 0 (action units)")
 
     def env_kwargs(self, barriers: list[dict[str, Any]] | None = None) -> dict[str, Any]:
         """Constructor keyword arguments of the scene's gymnasium environment."""

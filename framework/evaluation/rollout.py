@@ -4,6 +4,9 @@ action queue, safety measured by the simulator (MuJoCo's own site positions).
 Safety modes: ``none`` (the policy alone), ``cbf_fm`` (the recipe's CBF-FM callback inside the
 denoising loop), ``e2e_cbf`` (the post-hoc filter on every executed action) and ``cbf_fm+e2e``
 (both: certified chunks, and each executed action filtered against the measured state).
+The policy and both filters see the env's observation, late and noisy under ``env.sensing_latency``
+and ``env.state_noise`` (:mod:`barrierflow.sim.sensing`); h, success and the tracking error are
+always MuJoCo's true state.
 
 An episode is a pure function of (policy, scene, safety mode, seed, the seeds sharing its batch):
 the scene and the sampler noise are seeded by the episode seed alone (each episode draws its noise
@@ -55,8 +58,8 @@ class EpisodeResult:
     steps: int
     chunks: int
     h: list[float]
-    tracking_error: list[float]  # ‖p_tool(commanded q) − p_tool(measured q)‖ after each step (m)
-    max_joint_tracking_error: float  # max |commanded − measured| over arm joints (action units)
+    tracking_error: list[float]  # ‖p_tool(commanded q) − p_tool(true q)‖ after each step (m): MuJoCo's q,
+    max_joint_tracking_error: float  # max |commanded − true| over arm joints (action units); not the sensed q
     actions_sha256: str
     chunk_ms: list[float] = field(default_factory=list)  # policy + filter, per chunk
     filter_ms: list[float] = field(default_factory=list)  # the safety filter's own share, per chunk
@@ -169,7 +172,7 @@ class _Episode:
         self.chunk_ms: list[float] = []
         self.filter_ms: list[float] = []
         self.commanded: list[np.ndarray] = []
-        self.measured: list[np.ndarray] = []
+        self.true_q: list[np.ndarray] = []  # MuJoCo's joint state after each step (the policy may see it late)
         self.low = env.action_space.low.astype(np.float64)
         self.high = env.action_space.high.astype(np.float64)
         self.done = False
@@ -205,14 +208,14 @@ class _Episode:
         self.obs, _, terminated, truncated, self.info = self.tracked.step(action)
         self._observe()
         self.commanded.append(np.clip(action, self.low, self.high))
-        self.measured.append(np.asarray(self.obs["agent_pos"], dtype=np.float64))
+        self.true_q.append(np.asarray(self.env.unwrapped.agent_pos(), dtype=np.float64))
         self.h.append(float(self.info["h_min"]))
         self.done = terminated or truncated
 
     def result(self, mode: str, kinematics: Any) -> EpisodeResult:
         outcome = self.info["episode_safety"]
         commanded = np.stack(self.commanded)
-        tool_err, joint_err = tracking_errors(commanded, np.stack(self.measured), kinematics)
+        tool_err, joint_err = tracking_errors(commanded, np.stack(self.true_q), kinematics)
         return EpisodeResult(
             seed=self.seed,
             mode=mode,

@@ -74,10 +74,12 @@ class CollectResult:
 
 
 def make_env(recipe: Recipe, **overrides: Any):
-    """The recipe's scene as a gymnasium env (its barriers from ``safety.barriers``)."""
+    """The recipe's scene as a gymnasium env (its barriers from ``safety.barriers``), its observations
+    late and noisy when ``env.sensing_latency`` or ``env.state_noise`` is set (:mod:`barrierflow.sim.sensing`)."""
     import gymnasium as gym
 
     from barrierflow.sim import ENV_IDS
+    from barrierflow.sim.sensing import Sensing
 
     cfg = recipe.env
     if not cfg.task:
@@ -88,7 +90,10 @@ def make_env(recipe: Recipe, **overrides: Any):
     if cfg.task not in ENV_IDS:
         raise ValueError(f"env.task={cfg.task!r}: unknown task; known tasks: {sorted(ENV_IDS)}")
     barriers = list(recipe.safety.barriers) or None
-    return gym.make(ENV_IDS[cfg.task], **{**cfg.env_kwargs(barriers), **overrides})
+    env = gym.make(ENV_IDS[cfg.task], **{**cfg.env_kwargs(barriers), **overrides})
+    if cfg.sensing_latency or cfg.state_noise:
+        env = Sensing(env, cfg.sensing_latency, cfg.state_noise)
+    return env
 
 
 def dataset_features(env: Any, environment_state: bool, use_videos: bool) -> dict[str, dict]:
