@@ -25,7 +25,8 @@ NOISE_STREAM = 0x5E45
 
 class Sensing(gym.Wrapper):
     """Delays every observation by ``latency`` control steps and adds Gaussian noise of std ``noise``
-    to its ``agent_pos``; the noise is seeded by the episode seed given to :meth:`reset`."""
+    to its ``agent_pos``; the noise is seeded by the episode seed given to :meth:`reset` (a reset
+    without a seed continues the generator, as gymnasium's own ``np_random`` does)."""
 
     def __init__(self, env: gym.Env, latency: int = 0, noise: float = 0.0) -> None:
         super().__init__(env)
