@@ -17,6 +17,15 @@ class ConfigError(ValueError):
 
 
 def _type_name(tp: Any) -> str:
+    """How an error message names a field's type: ``true/false or 'auto'`` for ``bool | Literal["auto"]``."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in args if a is not type(None)) + (
+            " or null" if type(None) in args else "")
+    if origin is typing.Literal:
+        return " or ".join(repr(a) for a in args)
+    if tp is bool:
+        return "true/false"
     return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
 
 

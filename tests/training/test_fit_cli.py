@@ -107,6 +107,10 @@ def test_bad_keys_list_valid_keys(recipe, capsys):
         load_recipe(recipe, ["train.batch_size=big"])
     with pytest.raises(ConfigError, match="divisible by n_heads"):
         load_recipe(recipe, ["policy.d_model=33"])
+    with pytest.raises(ConfigError, match=r"train\.cache: expected true/false or 'auto', got 'maybe'"):
+        load_recipe(recipe, ["train.cache=maybe"])
+    with pytest.raises(ConfigError, match=r"train\.grad_clip: expected float or null"):
+        load_recipe(recipe, ["train.grad_clip=abc"])
 
 
 def test_lerobot_types_route_to_adapter(recipe, tmp_path):
