@@ -23,6 +23,14 @@ import numpy as np
 NOISE_STREAM = 0x5E45
 
 
+def check_sensing(latency: object, noise: object) -> None:
+    """Raise a ValueError naming ``env.sensing_latency`` or ``env.state_noise`` when it is out of range."""
+    if isinstance(latency, bool) or not isinstance(latency, int) or latency < 0:
+        raise ValueError(f"env.sensing_latency={latency!r}: expected an integer number of control steps >= 0")
+    if isinstance(noise, bool) or not isinstance(noise, int | float) or not math.isfinite(noise) or noise < 0:
+        raise ValueError(f"env.state_noise={noise!r}: expected a finite std >= 0 (action units)")
+
+
 class Sensing(gym.Wrapper):
     """Delays every observation by ``latency`` control steps and adds Gaussian noise of std ``noise``
     to its ``agent_pos``; the noise is seeded by the episode seed given to :meth:`reset` (a reset
@@ -30,10 +38,7 @@ class Sensing(gym.Wrapper):
 
     def __init__(self, env: gym.Env, latency: int = 0, noise: float = 0.0) -> None:
         super().__init__(env)
-        if isinstance(latency, bool) or not isinstance(latency, int) or latency < 0:
-            raise ValueError(f"env.sensing_latency={latency!r}: expected an integer number of control steps >= 0")
-        if isinstance(noise, bool) or not isinstance(noise, int | float) or not math.isfinite(noise) or noise < 0:
-            raise ValueError(f"env.state_noise={noise!r}: expected a finite std >= 0 (action units)")
+        check_sensing(latency, noise)
         self.latency, self.noise = latency, float(noise)
         self._rng = np.random.default_rng()
         self._frames: deque[dict[str, Any]] = deque(maxlen=latency + 1)

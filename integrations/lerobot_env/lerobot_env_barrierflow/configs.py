@@ -34,6 +34,9 @@ class BarrierflowArmEnv(EnvConfig):
     ``observation_height`` × ``observation_width``; ``barriers`` are the zones the simulator
     measures (default: the scene's own keep-out region). ``log_path`` writes each episode's
     executed joints and barrier values (:class:`~lerobot_env_barrierflow.EpisodeLog`).
+    ``sensing_latency`` (control steps) and ``state_noise`` (std of the measured joints, the robot's
+    units) make the observation late and noisy as a real arm's sensors are
+    (:class:`barrierflow.sim.sensing.Sensing`); the log and the barrier values stay the true state.
     """
 
     scene: ClassVar[str]
@@ -46,10 +49,15 @@ class BarrierflowArmEnv(EnvConfig):
     observation_width: int = 96
     barriers: list[dict[str, Any]] | None = None
     log_path: str | None = None
+    sensing_latency: int = 0
+    state_noise: float = 0.0
 
     def __post_init__(self) -> None:
         from barrierflow.sim import ENV_IDS
         from barrierflow.sim.robots import get_robot
+        from barrierflow.sim.sensing import check_sensing
+
+        check_sensing(self.sensing_latency, self.state_noise)
 
         if self.task is None:
             self.task = ENV_IDS[self.scene].split("/", 1)[1]
@@ -127,6 +135,10 @@ class BarrierflowArmEnv(EnvConfig):
             if self.log_path:
                 path = Path(self.log_path)
                 env = EpisodeLog(env, path if n_envs == 1 else path.with_stem(f"{path.stem}.env{index}"))
+            if self.sensing_latency or self.state_noise:
+                from barrierflow.sim.sensing import Sensing
+
+                env = Sensing(env, self.sensing_latency, self.state_noise)
             return env
 
         return make

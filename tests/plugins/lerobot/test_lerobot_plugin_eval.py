@@ -102,3 +102,29 @@ def test_bad_env_settings_fail_by_name():
         BarrierflowSO101Env(episode_length=0)
     with pytest.raises(ValueError, match="camera 'top'"):
         BarrierflowSO101Env(cameras=["top"]).create_envs(1)["barrierflow_so101"][0].reset(seed=[0])
+
+
+def test_env_types_sense_late_and_noisy_as_the_recipes_do():
+    """Bug caught: the LeRobot env types ignoring ``sensing_latency`` / ``state_noise`` (a policy evaluated by
+    ``lerobot-eval`` seeing an exact state that ``barrierflow eval`` would not), or accepting bad values."""
+    from lerobot.envs import EnvConfig
+    from lerobot.utils import import_utils
+    from lerobot_env_barrierflow import BarrierflowQArmEnv
+
+    import_utils.register_third_party_plugins()
+    cfg = EnvConfig.get_choice_class("barrierflow_qarm")(cameras=[], episode_length=6, sensing_latency=2)
+    vec = cfg.create_envs(1)["barrierflow_qarm"][0]
+    raw, _ = vec.reset(seed=[0])
+    agent = vec.envs[0].unwrapped
+    true = [agent.agent_pos().copy()]
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        action = true[-1] + rng.uniform(-0.05, 0.05, true[-1].shape)
+        raw, *_ = vec.step(action[None].astype(np.float32))
+        true.append(agent.agent_pos().copy())
+        np.testing.assert_allclose(raw["agent_pos"][0], true[max(len(true) - 3, 0)], atol=1e-6)  # two steps late
+    vec.close()
+    with pytest.raises(ValueError, match=r"env\.sensing_latency=-1"):
+        BarrierflowQArmEnv(sensing_latency=-1)
+    with pytest.raises(ValueError, match=r"env\.state_noise=nan"):
+        BarrierflowQArmEnv(state_noise=float("nan"))
