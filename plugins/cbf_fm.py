@@ -66,8 +66,10 @@ class CBFFM(SamplerCallback):
     prediction of the final chunk, z + (1 − τ)v (in the box), is safe — is left to the flow
     (``cbf_passing``): holding it to an approach would push it back along ∇h against the flow
     and end unsafe a chunk the unfiltered flow ends safe. ``summary["cbf_certified"]`` marks the
-    chunks whose last iterate the discrete condition evaluated exactly at h ≥ 0 at every waypoint
-    (slowed down towards holding a safe robot state where it was not);
+    chunks the discrete condition checked at its last step (slowed down towards holding a safe robot
+    state where a waypoint was unsafe) whose returned chunk has h ≥ 0 at every waypoint, evaluated on
+    the chunk the sampler returns (a correction large enough to round differently in the policy's
+    space cannot certify an iterate it does not return);
     ``cbf_unmet_steps`` counts the steps whose target stayed unmet after the cuts and the brake.
     A recovering chunk whose target half the ``sqp_iters`` cuts have not met gets rows for its
     ``waypoint_rows`` lowest waypoints in every further cut (:meth:`_waypoint_rows`; 0: soft-min rows only).
@@ -771,7 +773,7 @@ class CBFFM(SamplerCallback):
                 "cbf_pulled_steps": run.pulled,
                 "cbf_unmet_steps": run.unmet,
                 "cbf_certified": torch.zeros_like(h_end, dtype=torch.bool) if run.exact_last is None
-                else run.exact_last >= 0,
+                else min_h_end >= 0,
                 "cbf_condition": self.condition,
                 "cbf_tau_s_effective": tau_s,
             }

@@ -91,6 +91,12 @@ def exact_min_h(bars, z):
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow], print_blob=True)
 @given(setups)
+@example({  # found by hypothesis in CI: the flow ends a waypoint at the sphere's centre (∇h = 0), its huge correction
+    # rounds differently in policy space: the certificate must be the returned chunk's, not the filter's iterate's
+    "barriers": [("sphere", (0.0, 0.0), 0.75)], "flow": ("concentrated", (0.0, 0.0), (1.0, 0.5)), "steps": 5,
+    "terms": "none", "vmax": 1.0, "smoothing": 0.1, "kappa": 100.0, "tau_s": 0.0,
+    "state": [(0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0)], "seed": 0,
+})
 @example({  # found by hypothesis: the flow ends beyond the sphere, but the from-state box cannot get there
     "barriers": [("sphere", (0.0, 0.0), 0.5)], "flow": ("concentrated", (0.0, 1.0), (0.0, 1.0)), "steps": 5,
     "terms": "box_from_state", "vmax": 1.0, "smoothing": 0.1, "kappa": 20.0, "tau_s": 0.0,
