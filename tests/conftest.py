@@ -1,10 +1,17 @@
-"""Suite-wide setup: headless MuJoCo rendering and offline Hugging Face before any import, and a
-third-party distribution's entry points installed for one test."""
+"""Suite-wide setup: headless MuJoCo rendering and offline Hugging Face before any import, property tests that
+draw the same examples every run, and a third-party distribution's entry points installed for one test."""
 
 import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# A gate must not pass or fail by the draw: the same examples every run (``HYPOTHESIS_PROFILE=explore`` draws new
+# ones to hunt for cases; pin what it finds with ``@example``).
+settings.register_profile("deterministic", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "deterministic"))
 
 # MuJoCo picks its GL backend at first import, which any test module may trigger.
 os.environ.setdefault("MUJOCO_GL", "egl")
