@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -54,10 +53,12 @@ class EnvConfig:
             raise ConfigError(f"env.image_size={list(self.image_size)}: expected 8..1024 pixels")
         if self.max_episode_steps < 0:
             raise ConfigError(f"env.max_episode_steps={self.max_episode_steps}: must be >= 0")
-        if self.sensing_latency < 0:
-            raise ConfigError(f"env.sensing_latency={self.sensing_latency}: expected control steps >= 0")
-        if not math.isfinite(self.state_noise) or self.state_noise < 0.0:
-            raise ConfigError(f"env.state_noise={self.state_noise}: expected a finite std >= 0 (action units)")
+        from barrierflow.sim.sensing import check_sensing
+
+        try:
+            check_sensing(self.sensing_latency, self.state_noise)
+        except ValueError as err:
+            raise ConfigError(str(err)) from None
 
     def env_kwargs(self, barriers: list[dict[str, Any]] | None = None) -> dict[str, Any]:
         """Constructor keyword arguments of the scene's gymnasium environment."""
