@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -153,6 +154,9 @@ class MazeWorld:
         self.env = gym.make(ENV_ID, continuing_task=False, max_episode_steps=max_episode_steps)
         self.layout = MazeLayout.large()
         base = self.env.unwrapped
+        # gymnasium_robotics writes the maze's MJCF to the temp folder and never removes it; the
+        # model is loaded by now, so the file is ours to delete (one per world otherwise piles up).
+        Path(base.tmp_xml_file_path).unlink(missing_ok=True)
         if base.maze.maze_map != [[int(w) for w in row] for row in self.layout.walls]:
             raise RuntimeError(f"{ENV_ID}: its maze map differs from D4RL's maze2d-large")
         self.dt = float(base.point_env.dt)

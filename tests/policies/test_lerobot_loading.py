@@ -53,6 +53,16 @@ def test_from_directory_samples_like_the_original(saved, adapters, observation):
     torch.testing.assert_close(ours, original, atol=0, rtol=0)
 
 
+def test_loading_leaves_no_file_in_the_temp_folder(saved, tmp_path, monkeypatch):
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    kind, _, directory = saved
+    load_lerobot_policy(directory, type=kind)
+    assert list(tmp_path.iterdir()) == []
+    assert tempfile.tempdir == str(tmp_path)  # the caller's temp folder is given back
+
+
 def test_type_mismatch_is_refused(saved):
     kind, _, directory = saved
     with pytest.raises(ValueError, match=f"type='{kind}'"):

@@ -117,3 +117,16 @@ def test_module_steps_exports_and_reloads(kind, dataset, tmp_path):
     original, _ = module.flow_policy().sample(obs, noise=noise.clone())
     assert ours.shape == (1, CHUNK, 3)
     torch.testing.assert_close(ours, original, atol=0, rtol=0)
+
+
+def test_a_tiny_backbone_folder_goes_with_its_module(dataset):
+    import gc
+    from pathlib import Path
+
+    config = LeRobotConfig(type="smolvla", chunk_size=CHUNK, num_steps=3, overrides={"tiny": True})
+    module = build_policy_module(config, dataset.meta)
+    backbone = Path(module.policy.config.vlm_model_name)
+    assert (backbone / "config.json").is_file()  # saving copies it from there
+    del module
+    gc.collect()
+    assert not backbone.exists()

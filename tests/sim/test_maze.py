@@ -29,6 +29,14 @@ def world():
     w.close()
 
 
+def test_a_world_leaves_no_file_in_the_temp_folder(tmp_path, monkeypatch):
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    MazeWorld().close()
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_layout_is_pointmaze_large_map(world):
     base = world.env.unwrapped
     assert base.maze.maze_map == MazeLayout.large().walls.astype(int).tolist()

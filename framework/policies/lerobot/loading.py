@@ -9,6 +9,7 @@ needs network (download it elsewhere, ``hf download ID --local-dir DIR``, pass D
 
 from __future__ import annotations
 
+import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -110,7 +111,14 @@ def load_lerobot_policy(
     from safetensors.torch import load_file
 
     directory = resolve_pretrained(path_or_repo_id, revision)
-    config = PreTrainedConfig.from_pretrained(str(directory))
+    with tempfile.TemporaryDirectory(prefix="barrierflow_config_") as scratch:
+        # PreTrainedConfig.from_pretrained writes the parsed config to a temp file it never
+        # deletes; pointing the temp folder at a folder of ours for the call removes it after.
+        previous, tempfile.tempdir = tempfile.tempdir, scratch
+        try:
+            config = PreTrainedConfig.from_pretrained(str(directory))
+        finally:
+            tempfile.tempdir = previous
     if type is not None and config.type != type:
         raise ValueError(f"{directory}: config.json says type={config.type!r}, expected {type!r}")
     adapter = adapter_class(config.type, str(directory))

@@ -15,7 +15,9 @@ variant, as the CPU benchmark does).
 
 from __future__ import annotations
 
+import shutil
 import tempfile
+import weakref
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -145,7 +147,7 @@ def build_policy_module(policy_config: Any, dataset_meta: Any) -> LeRobotPolicyM
         )
     fields = {**_lerobot_fields(policy_config, adapter, pretrained is None), **overrides}
     fields.update(input_features=inputs, output_features=outputs)
-    tokenizer = None
+    tokenizer, vlm_dir = None, None
     if getattr(policy_config, "tokenizer_path", None):
         from transformers import AutoTokenizer
 
@@ -168,4 +170,7 @@ def build_policy_module(policy_config: Any, dataset_meta: Any) -> LeRobotPolicyM
 
         policy = build_policy(make_policy_config(kind, device="cpu", **fields))
     pre, post = make_processors(policy, dict(dataset_meta.stats), tokenizer)
-    return LeRobotPolicyModule(policy, pre, post, tokenizer)
+    module = LeRobotPolicyModule(policy, pre, post, tokenizer)
+    if vlm_dir is not None:  # saving copies the tiny backbone from there: it lives as long as the module
+        weakref.finalize(module, shutil.rmtree, vlm_dir, ignore_errors=True)
+    return module
