@@ -300,7 +300,7 @@ class CBFFM(SamplerCallback):
         y0 = q + dq * ctx.dtau
         start = ctx.robot_state.to(torch.float64) if boxed and self.box.from_state else None
         # Smoothing(of="prediction"): y is smoothed about (1 − Δτ/(1 − τ)) z (ChunkQP.rows)
-        centre = q * (1.0 - ctx.dtau / (1.0 - ctx.tau)) if self._of_prediction else None
+        centre = q * (1.0 - 1.0 / ctx.steps_left) if self._of_prediction else None
         if self.condition == "continuous":
             h, grad = self._timed_h_and_grad(run, q, kin)
             self._settle(run, ctx, kin, h)
@@ -312,12 +312,12 @@ class CBFFM(SamplerCallback):
             # With finite-time recovery also the terms-only iterate's prediction (a recovering chunk's level).
             # A chunk held on its prediction from an earlier step on needs no level of the terms-only iterate itself.
             cuts, free, base, solve_s = self._terms_only(run, y0, ctx.dtau, start, centre)
-            x1 = q + (1.0 - ctx.tau) * dq
+            x1 = q + (ctx.steps_left * ctx.dtau) * dq
             chunks = [physical[:(k + 1) * B], x1]  # rows k: q, k + 1: x1, k + 2: base (or the prediction if held)
             if not (self._hold_ahead and run.held):
                 chunks.append(base)
             if self._hold_ahead:
-                chunks.append(torch.lerp(q, base, (1.0 - ctx.tau) / ctx.dtau))
+                chunks.append(torch.lerp(q, base, float(ctx.steps_left)))
             ahead_row = k + len(chunks) - 1  # the terms-only iterate's prediction (with finite-time recovery)
             if end is not None:
                 chunks.append(physical[(k + 1) * B:])
@@ -409,7 +409,7 @@ class CBFFM(SamplerCallback):
         ``x1``: the unprojected prediction and its h, when already evaluated; ``inside``: h < 0, when known.
         """
         inside = h < 0 if inside is None else inside
-        x1, h_x1 = (q + (1.0 - ctx.tau) * dq, None) if x1 is None else x1
+        x1, h_x1 = (q + (ctx.steps_left * ctx.dtau) * dq, None) if x1 is None else x1
         if run.boxed:
             outside_box = inside & ~self._in_box(run, x1, start)
             if bool(outside_box.any()):
@@ -421,7 +421,7 @@ class CBFFM(SamplerCallback):
         """``eq_fm_cbf``: ∂h/∂z·(v + δ) ≥ −α h, one row at the current chunk (none when passing through)."""
         rate = -self.alpha * h
         if self.recovery == "finite_time":
-            rate = torch.where(recovering, torch.maximum(rate, (self.margin - h) / max(1.0 - ctx.tau, ctx.dtau)), rate)
+            rate = torch.where(recovering, torch.maximum(rate, (self.margin - h) / (ctx.steps_left * ctx.dtau)), rate)
         b = (grad * q).flatten(1).sum(1) + rate * ctx.dtau
         keep = ~passing
         grad, b = grad * keep[:, None, None], torch.where(keep, b, -1.0)  # the row 0 ≥ −1: always met
@@ -476,7 +476,7 @@ class CBFFM(SamplerCallback):
         target = (1.0 - self.alpha * ctx.dtau) * h
         ahead = None  # a recovering chunk's prediction P(y) = shift + scale·y
         if base_ahead is not None and any_recovering:
-            c = (1.0 - ctx.tau) / ctx.dtau
+            c = float(ctx.steps_left)  # (1 − τ)/Δτ, exactly 1 at the last step: P(y) = y
             scale = (torch.full_like(h, c) if all_recovering else torch.where(recovering, h.new_tensor(c), 1.0))
             scale = scale.view(-1, 1, 1)
             ahead = ((1.0 - scale) * q, scale)
@@ -499,7 +499,7 @@ class CBFFM(SamplerCallback):
         def linearised(c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
             """Where the cuts linearise (the iterate, or its prediction where held), its values and gradients."""
             c = view(c)
-            return c, *self._timed_waypoints(run, c, kin)
+            return self._off_critical_points(run, kin, c, q, *self._timed_waypoints(run, c, kin))
 
         level_y = exact_y if all_recovering else torch.where(recovering, exact_y, soft_y) if any_recovering else soft_y
         y_start, level_start = y, level_y
@@ -553,6 +553,23 @@ class CBFFM(SamplerCallback):
         if ctx.step == ctx.num_steps - 1:
             y = self._brake_final(run, y, ctx.robot_state, kin, exact_y)
         return result, y, run.zero if met else torch.relu(target - level_y), solve_s
+
+    def _off_critical_points(self, run: _Run, kin: Kinematics, c: torch.Tensor, q: torch.Tensor, hs: torch.Tensor,
+                             gs: torch.Tensor, shift: float = 1e-3) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The linearisation point c with its values ``hs`` and gradients ``gs``, where a waypoint sits on a critical
+        point of a barrier (its gradient below 1e-6 of the chunk's largest: a sphere's centre, where the flow may take
+        a waypoint) moved ``shift`` of the way towards the step's start z. There no direction is defined: rounding
+        leaves ∇h = 2(p − c) at 1e-14, the distance form's √(h + r²) is rounding noise, and a cut asks moves of
+        (t − h)/‖∇h‖ that threw the waypoint far off the path; moved, it leaves the obstacle the way it came in
+        (for a convex distance every linearisation under-estimates it, so the cut stays conservative)."""
+        norms = gs.norm(dim=-1)  # (B, m, H)
+        critical = (norms < 1e-6 * norms.amax(-1, keepdim=True)).any(1)  # (B, H)
+        if not bool(critical.any()):
+            return c, hs, gs
+        c = torch.where(critical[..., None], torch.lerp(c, q, shift), c)
+        moved_hs, moved_gs = self._timed_waypoints(run, c, kin)
+        keep = critical[:, None]
+        return c, torch.where(keep, moved_hs, hs), torch.where(keep[..., None], moved_gs, gs)
 
     def _pull_back(self, run, kin, y_start, level_start, y, level_y, exact_y, target, recovering, ahead, grid=8):
         """A step whose cuts overshot — its level rose past the target by more than the target asked of it, as a

@@ -48,6 +48,11 @@ class StepContext:
     def tau_next(self) -> float:
         return self.tau + self.dtau
 
+    @property
+    def steps_left(self) -> int:
+        """(1 − τ)/Δτ exactly: the Euler steps from this one to τ = 1, this one included."""
+        return self.num_steps - self.step
+
 
 class SamplerCallback:
     """Base class of sampler callbacks; override the hooks you need.

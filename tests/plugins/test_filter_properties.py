@@ -4,6 +4,7 @@ Truth is recomputed from the returned chunks with the barriers' own ``value`` (n
 the filter never ends unsafe a chunk the unfiltered flow ends safe, and a chunk it certifies is safe.
 """
 
+import pytest
 import torch
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
@@ -115,6 +116,24 @@ def test_filter_never_ends_unsafe_a_chunk_the_unfiltered_flow_ends_safe(spec):
     assert (h_filtered[h_free >= 0] >= -1e-9).all(), (h_free, h_filtered)
     certified = trace.summary["cbf_certified"]
     assert (h_filtered[certified] >= -1e-9).all(), (certified, h_filtered)
+
+
+@pytest.mark.parametrize("steps", [5, 10, 20])
+def test_a_waypoint_the_flow_takes_to_a_spheres_centre_ends_on_the_sphere(steps):
+    """Bug caught: there ∇h = 2(p − c) is rounding noise (the distance form's √(h + r²) too), and the cuts asked
+    moves of (t − h)/‖∇h‖: the waypoint ended safe but 11–300 away, a chunk no robot can follow."""
+    sphere = SphereBarrier([0.0, 0.0], 0.75)
+    s = torch.linspace(0, 1, H, dtype=torch.float64)[:, None]
+    target = torch.tensor([1.0, 0.5], dtype=torch.float64) * s  # its first waypoint at the centre
+    flow = lambda z, tau, c: (target - z) / (1 - tau.view(-1, 1, 1)).clamp_min(1e-3)  # noqa: E731
+    cb = CBFFM(sphere, KIN, alpha=min(5.0, 0.9 * steps), kappa=100.0, tau_s=0.0, condition="discrete",
+               recovery="finite_time")
+    z0 = torch.randn(B, H, N, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    z, trace = Sampler(flow, steps, callbacks=[cb]).sample(z0=z0.clone())
+    distance = z[:, 0].norm(dim=-1)
+    assert (distance >= 0.75 - 1e-9).all() and (distance <= 0.76).all(), distance
+    assert trace.summary["cbf_certified"].all()
+    assert (trace.summary["cbf_singular_steps"] == 0).all()
 
 
 def test_state_closer_to_the_zone_than_the_soft_min_gap_still_ends_every_waypoint_safe():
