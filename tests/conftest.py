@@ -1,7 +1,9 @@
 """Suite-wide setup: headless MuJoCo rendering and offline Hugging Face before any import, property tests that
-draw the same examples every run, and a third-party distribution's entry points installed for one test."""
+draw the same examples every run, the suite's temp files kept under pytest's own folder, and a third-party
+distribution's entry points installed for one test."""
 
 import os
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -16,6 +18,17 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "deterministic"))
 # MuJoCo picks its GL backend at first import, which any test module may trigger.
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def suite_temp_folder(tmp_path_factory):
+    """Temp files of the suite and its subprocesses under pytest's folder (which keeps the last runs only): the
+    libraries the tests drive through their own API (LeRobot's config parser) leave theirs behind."""
+    folder = str(tmp_path_factory.mktemp("tempfile"))
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(tempfile, "tempdir", folder)
+        patch.setenv("TMPDIR", folder)
+        yield folder
 
 
 @pytest.fixture

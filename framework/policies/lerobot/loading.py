@@ -98,6 +98,19 @@ def _remap_keys(policy: Any, state: dict[str, torch.Tensor]) -> dict[str, torch.
     return {k if k.startswith("model.") else f"model.{k}": v for k, v in state.items()}
 
 
+def read_pretrained_config(directory: str | Path) -> Any:
+    """LeRobot's ``PreTrainedConfig.from_pretrained`` of a local ``directory``, leaving nothing behind: it writes
+    the parsed config to a temp file it never deletes, so the call gets a temp folder of ours, removed after."""
+    from lerobot.configs.policies import PreTrainedConfig
+
+    with tempfile.TemporaryDirectory(prefix="barrierflow_config_") as scratch:
+        previous, tempfile.tempdir = tempfile.tempdir, scratch
+        try:
+            return PreTrainedConfig.from_pretrained(str(directory))
+        finally:
+            tempfile.tempdir = previous
+
+
 def load_lerobot_policy(
     path_or_repo_id: str | Path,
     type: str | None = None,
@@ -107,18 +120,10 @@ def load_lerobot_policy(
     overrides: Mapping[str, Any] | None = None,
 ) -> Any:
     """Build a LeRobot flow policy (π0, π0.5, SmolVLA, …) from ``config.json``; load ``model.safetensors``, verified."""
-    from lerobot.configs.policies import PreTrainedConfig
     from safetensors.torch import load_file
 
     directory = resolve_pretrained(path_or_repo_id, revision)
-    with tempfile.TemporaryDirectory(prefix="barrierflow_config_") as scratch:
-        # PreTrainedConfig.from_pretrained writes the parsed config to a temp file it never
-        # deletes; pointing the temp folder at a folder of ours for the call removes it after.
-        previous, tempfile.tempdir = tempfile.tempdir, scratch
-        try:
-            config = PreTrainedConfig.from_pretrained(str(directory))
-        finally:
-            tempfile.tempdir = previous
+    config = read_pretrained_config(directory)
     if type is not None and config.type != type:
         raise ValueError(f"{directory}: config.json says type={config.type!r}, expected {type!r}")
     adapter = adapter_class(config.type, str(directory))

@@ -49,7 +49,7 @@ from barrierflow.policies.lerobot import (
     make_processors,
     save_lerobot_policy,
 )
-from barrierflow.policies.lerobot.loading import resolve_pretrained, saved_tokenizer
+from barrierflow.policies.lerobot.loading import read_pretrained_config, resolve_pretrained, saved_tokenizer
 from barrierflow.sim.robots import ROBOTS
 from lerobot_policy_barrierflow.configuration_barrierflow_safe import POLICY_TYPE, BarrierflowSafeConfig, SafetySection
 
@@ -392,7 +392,7 @@ class BarrierflowSafePolicy(PreTrainedPolicy):
         """Load a saved safe policy (a local directory or a hub id); every tensor is checked."""
         directory = resolve_pretrained(pretrained_name_or_path, kwargs.get("revision"))
         if config is None:
-            config = PreTrainedConfig.from_pretrained(str(directory))
+            config = read_pretrained_config(directory)
         if not isinstance(config, BarrierflowSafeConfig):
             raise ValueError(f"{directory}: config.json has type={config.type!r}, expected {POLICY_TYPE!r}")
         config.pretrained_path = directory
