@@ -10,6 +10,8 @@ centres the same layout: cell (i, j) is at (x, y) = (j − 5.5, 4 − i). Hence
 
 from __future__ import annotations
 
+import contextlib
+import io
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -148,7 +150,9 @@ class MazeWorld:
 
     def __init__(self, max_episode_steps: int = 1000) -> None:
         import gymnasium as gym
-        import gymnasium_robotics
+
+        with contextlib.redirect_stderr(io.StringIO()):  # its import prints a notice about Adroit envs we never use
+            import gymnasium_robotics
 
         gym.register_envs(gymnasium_robotics)
         self.env = gym.make(ENV_ID, continuing_task=False, max_episode_steps=max_episode_steps)
