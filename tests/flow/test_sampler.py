@@ -1,5 +1,6 @@
 """The sampler loop, the action space and the time-convention adapter."""
 
+import math
 from types import SimpleNamespace
 
 import pytest
@@ -104,3 +105,35 @@ def test_bad_sampler_inputs():
 
     with pytest.raises(ValueError, match="correction shape"):
         Sampler(lambda z, t, c: z, 3, callbacks=[Wrong()]).sample(z0=torch.zeros(1, 4, 2))
+
+
+class _Correction(SamplerCallback):
+    def __init__(self, value: float) -> None:
+        self.value = value
+
+    def on_velocity(self, ctx):
+        delta = torch.zeros_like(ctx.v)
+        delta[0, -1, -1] = self.value
+        return delta
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_a_non_finite_velocity_or_correction_is_refused_by_name(bad):
+    def velocity(z, tau, c):
+        v = torch.zeros_like(z)
+        v[0, 3, 1] = bad
+        return v
+
+    with pytest.raises(ValueError, match=r"^v: 1 non-finite"):
+        Sampler(velocity, 4).sample(z0=torch.zeros(2, 5, 2))
+    zero = lambda z, tau, c: torch.zeros_like(z)  # noqa: E731
+    with pytest.raises(ValueError, match=r"^_Correction correction: 1 non-finite"):
+        Sampler(zero, 4, callbacks=[_Correction(bad)]).sample(z0=torch.zeros(2, 5, 2))
+
+
+def test_finite_values_whose_sum_overflows_are_finite():
+    """The check sums first (NaN and inf carry into the sum); a sum that overflows must not reject finite values."""
+    big = torch.finfo(torch.float32).max
+    velocity = lambda z, tau, c: torch.full_like(z, big / 4)  # noqa: E731
+    z, _ = Sampler(velocity, 4).sample(z0=torch.zeros(1, 5, 2))  # Σ v = 10 · max/4 overflows to inf
+    assert torch.isfinite(z).all()
