@@ -5,6 +5,7 @@ flow-matching velocity of an H-step chunk. Implements :class:`barrierflow.flow.F
 from __future__ import annotations
 
 import math
+import weakref
 from typing import Any
 
 import torch
@@ -175,8 +176,69 @@ class NativePolicy(nn.Module):
         mask = torch.cat(
             [pad, torch.zeros(z.shape[0], z.shape[1], dtype=torch.bool, device=z.device)], 1
         )
-        h = self.expert(seq, src_key_padding_mask=mask)[:, -z.shape[1] :]
+        h = encode(self.expert, seq, mask)[:, -z.shape[1] :]
         return self.action_out(self.out_norm(h)).to(z.dtype)
+
+
+def encode(encoder: nn.TransformerEncoder, src: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
+    """``encoder(src, src_key_padding_mask=pad)``, bit for bit. At inference the module's own fast path calls one
+    fused kernel per layer, after eligibility checks that walk every submodule for hooks on each call: at batch 1
+    on the arm recipes those checks took half of the encoder's time. Here the kernel is called directly whenever
+    that fast path would be taken; anything else (training, autograd, autocast, hooks, ...) runs the module."""
+    if not _fused_eligible(encoder, src):
+        return encoder(src, src_key_padding_mask=pad)
+    mask = torch.zeros_like(pad, dtype=src.dtype).masked_fill_(pad, float("-inf"))  # as the module converts it
+    x = src
+    for layer in encoder.layers:
+        attn = layer.self_attn
+        x = torch._transformer_encoder_layer_fwd(
+            x, attn.embed_dim, attn.num_heads, attn.in_proj_weight, attn.in_proj_bias, attn.out_proj.weight,
+            attn.out_proj.bias, layer.activation_relu_or_gelu == 2, layer.norm_first, layer.norm1.eps,
+            layer.norm1.weight, layer.norm1.bias, layer.norm2.weight, layer.norm2.bias, layer.linear1.weight,
+            layer.linear1.bias, layer.linear2.weight, layer.linear2.bias, mask, 1,  # 1: a key-padding mask
+        )
+    return x if encoder.norm is None else encoder.norm(x)
+
+
+def _fused_eligible(encoder: nn.TransformerEncoder, src: torch.Tensor) -> bool:
+    """Whether :class:`nn.TransformerEncoderLayer`'s fast path would run every layer of ``encoder`` on ``src``."""
+    if (
+        encoder.training
+        or torch.is_grad_enabled()
+        or torch.is_autocast_enabled()
+        or not torch.backends.mha.get_fastpath_enabled()
+        or src.dim() != 3
+        or src.is_nested
+        or src.device.type not in ("cpu", "cuda")
+        or not hasattr(torch, "_transformer_encoder_layer_fwd")
+    ):
+        return False
+    if _hooked(encoder):
+        return False
+    return all(
+        isinstance(layer, nn.TransformerEncoderLayer)
+        and layer.self_attn.batch_first
+        and layer.self_attn._qkv_same_embed_dim
+        and layer.self_attn.in_proj_bias is not None
+        and layer.activation_relu_or_gelu
+        and layer.norm1.eps == layer.norm2.eps
+        and layer.self_attn.num_heads % 2 == 0
+        for layer in encoder.layers
+    )
+
+
+_SUBMODULES: weakref.WeakKeyDictionary[nn.Module, tuple[nn.Module, ...]] = weakref.WeakKeyDictionary()
+
+
+def _hooked(module: nn.Module) -> bool:
+    """Whether a forward hook would see ``module`` or a submodule run (the submodules listed once per module)."""
+    from torch.nn.modules import module as module_state
+
+    if module_state._global_forward_hooks or module_state._global_forward_pre_hooks:
+        return True
+    if module not in _SUBMODULES:
+        _SUBMODULES[module] = tuple(module.modules())
+    return any(m._forward_hooks or m._forward_pre_hooks for m in _SUBMODULES[module])
 
 
 def _buf(key: str) -> str:
