@@ -8,6 +8,7 @@ import time
 from typing import Any
 
 RECIPES = ("so101_pick_place", "qarm_table_cleanup")
+SCENE_CAMERAS = ("front", "wrist")  # every arm scene's cameras (barrierflow.sim.envs.base)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -61,13 +62,23 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     import mujoco
 
     from barrierflow.config import load_recipe
+    from barrierflow.sim import ENV_IDS
     from barrierflow.sim.collect import make_env
     from barrierflow.sim.experts import make_expert
     from barrierflow.sim.gl import check_renderer
 
+    recipes = [load_recipe(name) for name in args.recipes]
+    for recipe in recipes:  # before any measurement: every name fails or none
+        if recipe.env.task not in ENV_IDS:
+            raise ValueError(
+                f"--recipes {recipe.name}: env.task={recipe.env.task!r} is not an arm scene; bench sim measures "
+                f"{sorted(ENV_IDS)} (Maze2D's PointMaze is gymnasium_robotics'; eval reports its plan times)"
+            )
+    if args.episodes < 1 or args.image_episodes < 1:
+        raise ValueError(f"--episodes={args.episodes}, --image-episodes={args.image_episodes}: expected at least 1")
     out: dict[str, Any] = {}
-    for name in args.recipes:
-        recipe = load_recipe(name)
+    for recipe in recipes:
+        name = recipe.name
         env = make_env(recipe, cameras=())
         base = env.unwrapped
         env.reset(seed=0)
@@ -79,7 +90,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         state_only = _expert_run(env, expert, range(args.episodes))
         env.close()
 
-        img_env = make_env(recipe)
+        # a state-only recipe (env.cameras: []) renders nothing itself: time the scene's own cameras
+        cameras = tuple(recipe.env.cameras) or SCENE_CAMERAS
+        img_env = make_env(recipe, cameras=cameras)
         ib = img_env.unwrapped
         check_renderer(ib.model)
         img_env.reset(seed=0)
@@ -95,7 +108,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         img_env.close()
         out[name] = {
             "image_size": list(recipe.env.image_size),
-            "cameras": list(recipe.env.cameras),
+            "cameras": list(cameras),
+            "recipe_cameras": list(recipe.env.cameras),
             "timestep_s": float(base.model.opt.timestep),
             "physics_steps_per_s": physics,
             "render_frames_per_s": render,

@@ -102,3 +102,17 @@ def test_bench_sampler_recipe_set_changes_the_recipes_filter(capsys: pytest.Capt
                          "--recipes", "qarm_table_cleanup", "--recipe-chunks", "1", "--recipe-set", terms])
     assert {r["chunks"] for r in out["recipe_rows"]} == {"risky", "calm"}
     assert all(r["qp_ms_per_active_step"] > 0 for r in out["recipe_rows"])
+
+
+def test_bench_sim_renders_a_state_only_recipes_scene_cameras(capsys: pytest.CaptureFixture[str]) -> None:
+    """Bug caught: every shipped recipe is state-only (env.cameras: []); the render rows indexed its first camera."""
+    out = _json(capsys, ["bench", "sim", "--json", "--episodes", "1", "--image-episodes", "1",
+                         "--recipes", "qarm_table_cleanup"])
+    row = out["qarm_table_cleanup"]
+    assert row["recipe_cameras"] == [] and row["cameras"] == ["front", "wrist"]
+    assert row["render_frames_per_s"] > 0 and row["expert"]["episodes"] == 1
+
+
+def test_bench_sim_refuses_a_scene_it_cannot_measure_by_name(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "sim", "--json", "--recipes", "maze2d"]) != 0
+    assert "--recipes maze2d: env.task='maze2d' is not an arm scene" in capsys.readouterr().err
