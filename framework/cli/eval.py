@@ -13,7 +13,8 @@ Writes to ``--out`` (default ``RUN_DIR/eval`` or ``runs/<recipe>/eval``): ``epis
 replaced atomically after each episode, ``"complete": true`` at the end), ``eval.png`` (rates
 with Wilson 95 % intervals), ``traces.png`` (h and tracking error over time per mode) and, with
 ``--video SEED ...``, ``videos/seed_<SEED>.mp4`` with one panel per mode. Ctrl-C keeps every
-finished episode in both files; ``--resume`` (same command) runs only the episodes still missing.
+finished episode in both files; ``--resume`` (same command) runs only the episodes still missing. An earlier
+evaluation in ``--out`` is kept: ``--overwrite`` replaces it.
 
 ``--workers K`` runs episodes in K spawned processes. Each episode runs with one torch thread
 and fresh safety plugins, seeded by its seed: per-episode results (executed actions included)
@@ -65,6 +66,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--video-format", choices=("mp4", "gif"), default="mp4", help="video container (default mp4)")
     p.add_argument("--out", help="output directory (default RUN_DIR/eval, or runs/<recipe>/eval)")
     p.add_argument("--resume", action="store_true", help="keep the finished episodes in --out, run the rest")
+    p.add_argument("--overwrite", action="store_true", help="replace an earlier evaluation in --out")
     p.add_argument("--lerobot-dir", help="a saved LeRobot policy directory (policy types pi0/pi05/smolvla)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -80,19 +82,22 @@ def run(args: argparse.Namespace) -> int:
     if maze is not None:
         return run_maze(args, *maze)
     from barrierflow.config import to_dict
-    from barrierflow.evaluation.checks import check_policy_matches
+    from barrierflow.evaluation.checks import check_policy_matches, check_policy_overrides
     from barrierflow.evaluation.plan import eval_plan, resolve_source
+    from barrierflow.evaluation.results import check_output
     from barrierflow.evaluation.runner import EpisodeRunner, EvalSpec, load_policy
     from barrierflow.evaluation.worlds import build_world
 
     recipe, checkpoint, trained, default_out = resolve_source(args.run, args.overrides)
+    out = Path(args.out) if args.out else default_out
+    check_output(out, args.resume, args.overwrite)
     modes, seeds = eval_plan(recipe, args.modes, args.episodes, args.seed, args.workers, args.video, args.batch)
     world = build_world(recipe)
     runner = None
     try:
         policy = load_policy(recipe, checkpoint, args.lerobot_dir)
         check_policy_matches(policy, recipe, world.env, trained, str(checkpoint))
-        out = Path(args.out) if args.out else default_out
+        check_policy_overrides(args.overrides, recipe, policy, trained)
         spec = EvalSpec(to_dict(recipe), str(checkpoint), args.lerobot_dir, tuple(args.video), str(out / FRAMES))
         runner = EpisodeRunner(spec, world, policy)
         runner.preflight(modes, seeds[0])

@@ -45,12 +45,19 @@ def run_maze(args: argparse.Namespace, recipe, checkpoint: Path | None, out: Pat
     from barrierflow.config.base import apply_overrides
     from barrierflow.evaluation.maze import evaluate_maze, format_table, json_summary, write_outputs
 
+    given = {"--workers": args.workers != 1, "--batch": args.batch != 1, "--video": bool(args.video),
+             "--resume": args.resume, "--overwrite": args.overwrite, "--lerobot-dir": args.lerobot_dir is not None}
+    if any(given.values()):
+        raise ValueError(f"{', '.join(k for k, v in given.items() if v)}: not options of the Maze2D planning "
+                         "benchmark (it plans from start to goal, one trial after another, and rewrites --out)")
     recipe = from_dict(Recipe, apply_overrides(to_dict(recipe), args.overrides))
     section = recipe.eval
     checkpoint = checkpoint or shipped_planner(Path(section.get("checkpoint", "checkpoints/maze2d")), args.run)
     modes = list(args.modes or section.get("modes") or MAZE_MODES)
     episodes = args.episodes if args.episodes is not None else int(section.get("episodes", 100))
     seed = args.seed if args.seed is not None else int(section.get("seed", 1000))
+    if episodes < 1 or seed < 0:
+        raise ValueError(f"--episodes={episodes}, --seed={seed}: expected at least 1 trial and a seed >= 0")
     out = Path(args.out) if getattr(args, "out", None) else out
     result = evaluate_maze(recipe, checkpoint, modes, episodes, seed, progress=not args.no_progress)
     paths = write_outputs(result, out)

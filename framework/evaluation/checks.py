@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 from lerobot.utils.constants import OBS_IMAGES
@@ -48,3 +49,37 @@ def check_policy_matches(policy: Any, recipe: Recipe, env: Any, trained: Recipe 
         raise ValueError(
             f"checkpoint {source!r} does not match recipe {recipe.name!r}: " + "; ".join(problems)
         )
+
+
+#: policy fields a trained checkpoint leaves to the evaluation: how it samples and executes its chunks
+SAMPLING_FIELDS = ("num_steps", "n_action_steps", "chunk_size")
+
+
+def check_policy_overrides(overrides: list[str], recipe: Recipe, policy: Any, trained: Recipe | None) -> None:
+    """Raise a ValueError for a ``--set policy.<field>`` that the loaded ``policy`` ignores: its network and
+    training settings come from its checkpoint (the spec it was built from, else the recipe it was trained with,
+    ``trained``); only :data:`SAMPLING_FIELDS` apply."""
+    spec = getattr(policy, "spec", None)
+    if isinstance(spec, dict) and isinstance(spec.get("policy"), dict):
+        fixed = spec["policy"]
+    elif trained is not None and type(trained.policy) is type(recipe.policy):
+        fixed = dataclasses.asdict(trained.policy)
+    else:
+        return
+    for item in overrides:
+        key = item.split("=", 1)[0]
+        field = key.removeprefix("policy.")
+        if not key.startswith("policy.") or "." in field or field in SAMPLING_FIELDS or field not in fixed:
+            continue
+        given = getattr(recipe.policy, field, None)
+        if _plain(given) != _plain(fixed[field]):
+            raise ValueError(
+                f"--set {item}: no effect on a trained checkpoint, whose policy has {field}={fixed[field]!r} (its "
+                f"network and training settings come from the checkpoint; at evaluation only "
+                f"{', '.join('policy.' + f for f in SAMPLING_FIELDS)} apply)"
+            )
+
+
+def _plain(value: Any) -> Any:
+    """``value`` with tuples as lists (a config's tuples are lists in its JSON)."""
+    return [_plain(v) for v in value] if isinstance(value, (list, tuple)) else value

@@ -105,6 +105,8 @@ def eval_plan(
     first = seed if seed is not None else int(recipe.eval.get("seed", 1000))
     if episodes < 1:
         raise ValueError(f"--episodes={episodes}: expected at least 1")
+    if first < 0:
+        raise ValueError(f"--seed={first}: expected a seed >= 0 (the simulator's seeds are non-negative)")
     if workers < 1:
         raise ValueError(f"--workers={workers}: expected at least 1")
     if batch < 1:

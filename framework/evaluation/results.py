@@ -40,6 +40,18 @@ def read_episodes(path: Path) -> list[EpisodeResult]:
     return list(out.values())
 
 
+def check_output(out_dir: Path, resume: bool, overwrite: bool) -> None:
+    """Refuse to replace an earlier evaluation in ``out_dir`` unless ``overwrite`` (``resume`` continues it)."""
+    if resume and overwrite:
+        raise ValueError("--resume and --overwrite exclude each other")
+    earlier = [p.name for p in (Path(out_dir) / "results.json", Path(out_dir) / "episodes.jsonl") if p.is_file()]
+    if earlier and not (resume or overwrite):
+        raise ValueError(
+            f"--out {str(out_dir)!r} holds an earlier evaluation ({', '.join(earlier)}): continue it with --resume, "
+            "replace it with --overwrite, or choose another --out"
+        )
+
+
 class ResultsWriter:
     """Streams episodes of one evaluation into ``out_dir`` (see the module docstring)."""
 

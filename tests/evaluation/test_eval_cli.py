@@ -309,13 +309,33 @@ def camera_run(tmp_path_factory):
         (("--workers", "0"), FAST, "--workers=0"),
         (("--batch", "0"), FAST, "--batch=0: expected at least 1"),
         (("--video", "5"), FAST, "--video 5: not an evaluated seed"),
+        (("--seed", "-5"), FAST, "--seed=-5: expected a seed >= 0"),
+        ((), [*FAST, "policy.d_model=64"], "--set policy.d_model=64: no effect on a trained checkpoint, whose policy "
+         "has d_model=16"),
+        (("--lerobot-dir", "/nonexistent_pi0"), FAST, "--lerobot-dir '/nonexistent_pi0': policy.type='native' loads "
+         "its run's own checkpoint"),
     ],
-    ids=["chunk_size", "mode", "barrier_frame", "workers", "batch", "video_seed"],
+    ids=["chunk_size", "mode", "barrier_frame", "workers", "batch", "video_seed", "seed", "architecture",
+         "lerobot_dir"],
 )
 def test_bad_input_fails_before_any_episode(tiny_run, tmp_path, capsys, extra, overrides, message):
     assert run_eval(tiny_run, tmp_path / "out", *extra, overrides=overrides) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_an_earlier_evaluation_is_kept_unless_overwritten(tiny_run, tmp_path, capsys):
+    args = ("--episodes", "1", "--modes", "none")
+    assert run_eval(tiny_run, tmp_path / "out", *args) == 0
+    before = (tmp_path / "out" / "episodes.jsonl").read_text()
+    assert run_eval(tiny_run, tmp_path / "out", "--episodes", "2", "--modes", "none") == 2
+    assert "holds an earlier evaluation (results.json, episodes.jsonl): continue it with --resume" in (
+        capsys.readouterr().err)
+    assert (tmp_path / "out" / "episodes.jsonl").read_text() == before
+    assert run_eval(tiny_run, tmp_path / "out", "--episodes", "2", "--modes", "none", "--overwrite") == 0
+    assert len(read_episodes(tmp_path / "out" / "episodes.jsonl")) == 2
+    assert run_eval(tiny_run, tmp_path / "out", *args, "--overwrite", "--resume") == 2
+    assert "--resume and --overwrite exclude each other" in capsys.readouterr().err
 
 
 def test_non_integer_batch_is_named(tiny_run, tmp_path, capsys):

@@ -173,4 +173,9 @@ def sampling_weights(checkpoint: str | Path) -> dict[str, torch.Tensor]:
 
 def load_flow_policy(config: NativeConfig, checkpoint: str | Path, pretrained: str | Path | None = None) -> Any:
     """The registry's loader (:class:`~barrierflow.config.policy.PolicyType`): the run's own checkpoint."""
+    if pretrained is not None:
+        raise ValueError(
+            f"--lerobot-dir {str(pretrained)!r}: policy.type='native' loads its run's own checkpoint; a saved LeRobot "
+            "policy directory is for policy types pi0, pi05 and smolvla"
+        )
     return load_native_policy(checkpoint)
