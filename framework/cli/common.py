@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import re
 import signal
 import sys
 import threading
@@ -40,3 +41,11 @@ def first_ctrl_c_stops() -> Iterator[threading.Event]:
         yield stop
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+def plain_help(doc: str | None) -> str:
+    """A module docstring as ``--help`` text: its reStructuredText markup (``code``, :mod:`x`, a
+    literal block's ``::``) dropped, the words kept."""
+    text = re.sub(r":(?:mod|func|class|meth|data|attr):`~?([^`]+)`", r"\1", doc or "")
+    text = re.sub(r"``([^`]+)``", r"\1", text)
+    return re.sub(r"::$", ":", text, flags=re.MULTILINE)

@@ -40,7 +40,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from barrierflow.cli.common import add_overrides
+from barrierflow.cli.common import add_overrides, plain_help
 from barrierflow.evaluation.plan import DEFAULT_MODES
 
 FRAMES = ".frames"  # video frames of filmed episodes, until their video is made
@@ -51,7 +51,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "eval",
         help="roll a trained policy out in MuJoCo with and without safety filters",
-        description=__doc__,
+        description=plain_help(__doc__),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("run", help="a `barrierflow fit` output directory, or a recipe (its shipped checkpoint)")

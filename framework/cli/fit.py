@@ -29,7 +29,7 @@ import os
 import sys
 from pathlib import Path
 
-from barrierflow.cli.common import add_overrides
+from barrierflow.cli.common import add_overrides, plain_help
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -37,7 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "fit",
         help="train a recipe's policy on a LeRobotDataset",
-        description=__doc__,
+        description=plain_help(__doc__),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("recipe", help="recipe name in recipes/ or a YAML path")
