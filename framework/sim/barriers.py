@@ -2,11 +2,14 @@
 
 Deliberately independent of :mod:`barrierflow.plugins`: the plugins compute h(q) from
 pytorch-kinematics for the sampler; these read ``data.site_xpos`` after physics, so safety is
-measured by the simulator. Specs use the recipe's ``safety.barriers`` form.
+measured by the simulator. Specs use the recipe's ``safety.barriers`` form. A barrier type of a
+third-party plugin (one the simulator has no formula of its own for) is measured by its own
+``h_task`` on the simulator's site position: the kinematics stay MuJoCo's.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -16,7 +19,8 @@ import numpy as np
 
 @dataclass(frozen=True)
 class SimBarrier:
-    """One barrier: sphere ``h = ||p - c||^2 - r^2`` or wall ``h = <n, p> - d`` on a site."""
+    """One barrier on a site: sphere ``h = ||p - c||^2 - r^2``, wall ``h = <n, p> - d``, or a plugin's own
+    ``h_task`` (``task_h``)."""
 
     name: str
     kind: str
@@ -25,9 +29,12 @@ class SimBarrier:
     radius: float = 0.0
     normal: np.ndarray | None = None
     offset: float = 0.0
+    task_h: Callable[[np.ndarray], float] | None = None
 
     def h(self, p: np.ndarray) -> float:
         """Barrier value at world position ``p`` (>= 0 is safe)."""
+        if self.task_h is not None:
+            return self.task_h(p)
         if self.kind == "sphere":
             diff = p - self.center
             return float(diff @ diff - self.radius**2)
@@ -61,8 +68,28 @@ def parse_barriers(specs: list[dict[str, Any]], model: mujoco.MjModel) -> list[S
                 raise ValueError(f"{where}: wall needs a unit normal [nx, ny, nz], got {spec}")
             out.append(SimBarrier(name, "wall", frame, normal=normal, offset=float(spec["offset"])))
         else:
-            raise ValueError(f"{where}.type={kind!r}: the simulator measures 'sphere' and 'wall'")
+            out.append(SimBarrier(name, str(kind), frame, task_h=_plugin_h(where, spec)))
     return out
+
+
+def _plugin_h(where: str, spec: dict[str, Any]) -> Callable[[np.ndarray], float]:
+    """h at a world position by the registered barrier plugin ``spec["type"]`` (its ``h_task``)."""
+    import torch
+
+    from barrierflow.registry import build_plugin
+
+    try:
+        barrier = build_plugin({k: v for k, v in spec.items() if k != "name"})
+    except (KeyError, ValueError) as err:
+        raise ValueError(f"{where}.type={spec.get('type')!r}: {err}") from None
+    if not callable(getattr(barrier, "h_task", None)):
+        raise ValueError(f"{where}.type={spec.get('type')!r}: not a barrier on frame positions (it has no h_task)")
+
+    def h(p: np.ndarray) -> float:
+        value, _ = barrier.h_task(torch.as_tensor(p, dtype=torch.float64).view(1, 1, -1))
+        return float(value.reshape(()))
+
+    return h
 
 
 def measure(

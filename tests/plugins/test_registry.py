@@ -7,6 +7,8 @@ import sys
 import textwrap
 from pathlib import Path
 
+import pytest
+
 from barrierflow.cli.main import main
 from barrierflow.registry import build_plugin
 
@@ -90,7 +92,16 @@ def test_a_third_party_package_adds_a_barrier(tmp_path):
         flow = lambda z, t, c: torch.full_like(z, 2.0)
         cb = CBFFM(ring, PointKinematics(2), alpha=5.0, kappa=50.0, tau_s=0.0, condition="discrete")
         z, _ = Sampler(flow, 10, callbacks=[cb]).sample(z0=torch.zeros(4, 5, 2, dtype=torch.float64))
-        print(json.dumps({"names": names, "max_norm": float(z.norm(dim=-1).max())}))
+        from barrierflow.config import load_recipe
+        from barrierflow.sim.barriers import measure
+        from barrierflow.sim.collect import make_env
+        recipe = load_recipe("qarm_table_cleanup", ["safety.barriers=[{type: ring, radius: 0.6, frame: tool}]"])
+        env = make_env(recipe)
+        env.reset(seed=0)
+        base = env.unwrapped
+        measured = list(measure(base.barriers, base.model, base.data).values())
+        tool = 0.36 - float((base.data.site("tool").xpos ** 2).sum())  # MuJoCo's own site position
+        print(json.dumps({"names": names, "max_norm": float(z.norm(dim=-1).max()), "sim": measured, "tool": tool}))
     ''')
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(target), os.environ.get("PYTHONPATH", "")])}
     out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
@@ -98,3 +109,4 @@ def test_a_third_party_package_adds_a_barrier(tmp_path):
     assert "ring" in result["names"] and set(result["names"]) >= OURS
     assert result["max_norm"] < 1.05  # unfiltered: 2√2; concave h leaves a small cutting-plane residual
     assert not Path(target / "barrierflow").exists()  # barrierflow itself untouched
+    assert result["sim"] == [pytest.approx(result["tool"], abs=1e-12)]  # the simulator measures it on MuJoCo's site
