@@ -28,9 +28,9 @@ demo: $(STAMP)
 	$(BIN)/barrierflow demo
 
 bench: $(STAMP)
-	$(BIN)/barrierflow bench sampler --json
-	$(BIN)/barrierflow bench safety --json
-	$(BIN)/barrierflow bench kinematics --json
+	@printf '{"sampler": ' && $(BIN)/barrierflow bench sampler --json \
+	  && printf ', "safety": ' && $(BIN)/barrierflow bench safety --json \
+	  && printf ', "kinematics": ' && $(BIN)/barrierflow bench kinematics --json && printf '}\n'
 
 lint: $(STAMP)
 	$(BIN)/ruff check framework plugins integrations tests scripts
