@@ -60,20 +60,78 @@ def test_bench_safety_schema(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_demo_writes_plot(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """The demo prints its table (CBF-FM 100 % safe, the unfiltered flow not) and saves the two-panel PNG at
-    11 × 4.8 in, 130 dpi: red unsafe chunks in the unfiltered (left) panel, blue safe ones only in the CBF-FM
-    (right) panel (fails for a blank or truncated figure, swapped panels, or a table that disagrees)."""
+    """The demo prints its table (CBF-FM 100 % safe, the unfiltered flow not; the mean shift explained under it)
+    and saves the two-panel PNG at 11 × 4.8 in, 130 dpi: red unsafe chunks in the unfiltered (left) panel only,
+    blue safe ones in the CBF-FM (right) panel only, grey obstacles (fails for a blank or truncated figure, swapped
+    panels, obstacles drawn in a chunk colour, or a table that disagrees)."""
     from png_checks import ink, read_png
 
     assert main(["demo", "--out", str(tmp_path), "--batch", "8"]) == 0
     text = capsys.readouterr().out
     rows = {ln.split()[0]: ln.split()[1:] for ln in text.splitlines() if ln.startswith(("unfiltered", "cbf_fm"))}
-    assert rows["cbf_fm"][0] == "100.0%" and float(rows["cbf_fm"][1]) >= 0
-    assert float(rows["unfiltered"][0].rstrip("%")) < 100 and float(rows["unfiltered"][1]) < 0
+    assert rows["cbf_fm"][0] == "100.0%" and float(rows["cbf_fm"][1]) >= 0 and float(rows["cbf_fm"][2]) > 0
+    assert rows["unfiltered"][0] == "0.0%" and float(rows["unfiltered"][1]) < 0
+    assert "mean shift" in text.splitlines()[1] and any(ln.startswith("mean shift: ") for ln in text.splitlines())
     rgb = read_png(tmp_path / "safe_sampling.png", (1430, 624))
     left, right = rgb[:, : rgb.shape[1] // 2], rgb[:, rgb.shape[1] // 2 :]
-    assert ink(right, "blue") > 5e-3 and ink(left, "blue") < 1e-4  # safe CBF-FM chunks right only
-    assert ink(left, "red") > 1.3 * ink(right, "red")  # unsafe chunks over the (shared) red obstacles, left
+    assert ink(right, "blue") > 5e-3 and ink(left, "blue") < 1e-3  # safe chunks (and the legend's line) right
+    assert ink(left, "red") > 5e-3 and ink(right, "red") < 1e-3  # unsafe chunks left, nothing red under them
+
+
+def test_demo_axes_hold_every_chunk_and_the_obstacles() -> None:
+    """The plot's limits contain every waypoint of both panels, the sphere and the wall's edge, with a margin."""
+    from barrierflow.cli.demo import SPHERE_C, SPHERE_R, WALL_Y, plot_bounds, simulate
+
+    result = simulate(batch=8, steps=10, seed=0)
+    (x0, x1), (y0, y1) = plot_bounds(result)
+    for name in ("unfiltered", "cbf_fm"):
+        x, y = result[name]["chunk"][..., 0], result[name]["chunk"][..., 1]
+        assert x0 < x.min() and x.max() < x1 and y0 < y.min() and y.max() < y1
+    assert x0 < SPHERE_C[0] - SPHERE_R and SPHERE_C[0] + SPHERE_R < x1 and y0 < SPHERE_C[1] - SPHERE_R
+    assert y1 > WALL_Y
+
+
+def test_demo_steps_below_the_minimum_leave_the_filter_idle() -> None:
+    """Why ``--steps`` must be >= MIN_STEPS: with one step fewer CBF-FM never acts (chunks as unfiltered, unsafe);
+    with MIN_STEPS it makes every chunk safe."""
+    from barrierflow.cli.demo import MIN_STEPS, simulate
+
+    idle = simulate(batch=4, steps=MIN_STEPS - 1, seed=0)
+    assert idle["cbf_fm"]["mean_shift"] == 0.0 and (idle["cbf_fm"]["min_h"] < 0).any()
+    acting = simulate(batch=4, steps=MIN_STEPS, seed=0)
+    assert (acting["unfiltered"]["min_h"] < 0).any() and (acting["cbf_fm"]["min_h"] >= 0).all()
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        (["--steps", "0"], "--steps=0: expected >= 2: CBF-FM corrects only the Euler steps that start at τ >= τ_s"),
+        (["--steps", "1"], "--steps=1: expected >= 2"),
+        (["--batch", "0"], "--batch=0: expected >= 1"),
+    ],
+)
+def test_demo_refuses_bad_options_naming_them(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], options: list[str], message: str
+) -> None:
+    """The demo's own options are checked before sampling: the error names the option, not a CBF-FM parameter
+    derived from it, and nothing is written."""
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), *options]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "alpha" not in err
+    assert not out.exists()
+
+
+def test_demo_refuses_an_out_that_is_a_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``--out`` naming a file (or a folder under one) is refused with an error, not a traceback; the file is
+    kept."""
+    file = tmp_path / "notes.txt"
+    file.write_text("keep")
+    assert main(["demo", "--out", str(file), "--batch", "1"]) == 2
+    assert f"--out {file}: a file, expected a folder" in capsys.readouterr().err
+    assert main(["demo", "--out", str(file / "sub"), "--batch", "1"]) == 2
+    assert f"--out {file / 'sub'}: cannot create the folder" in capsys.readouterr().err
+    assert file.read_text() == "keep"
 
 
 def test_bench_train_frames_fits_the_recipe_on_camera_data(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
