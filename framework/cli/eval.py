@@ -84,10 +84,12 @@ def run(args: argparse.Namespace) -> int:
     from barrierflow.evaluation.plan import eval_plan, resolve_source
     from barrierflow.evaluation.runner import EpisodeRunner, EvalSpec, load_policy
     from barrierflow.evaluation.worlds import build_world
+    from barrierflow.sim.barriers import h_unit
 
     recipe, checkpoint, trained, default_out = resolve_source(args.run, args.overrides)
     modes, seeds = eval_plan(recipe, args.modes, args.episodes, args.seed, args.workers, args.video, args.batch)
     world = build_world(recipe)
+    unit = h_unit(world.env.unwrapped.barriers)  # of the h the simulator measures
     runner = None
     try:
         policy = load_policy(recipe, checkpoint, args.lerobot_dir)
@@ -102,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
             runner.close()
         world.close()
     rows = results["rows"]
-    videos = _media(results["episodes"], rows, out, recipe, args, modes)
+    videos = _media(results["episodes"], rows, out, recipe, args, modes, unit)
     shutil.rmtree(out / FRAMES, ignore_errors=True)
     if args.json:
         print(json.dumps({"recipe": recipe.name, "rows": rows}))
@@ -145,11 +147,11 @@ def _run_streaming(spec, name, modes, seeds, args, out: Path, runner) -> dict[st
     return {"rows": writer.finish(episodes), "episodes": episodes}
 
 
-def _media(episodes, rows, out: Path, recipe, args, modes) -> list[Path]:
+def _media(episodes, rows, out: Path, recipe, args, modes, h_unit: str | None) -> list[Path]:
     from barrierflow.evaluation.media import plot_rates, plot_traces, side_by_side_video
 
     plot_rates(rows, out / "eval.png", recipe.name)
-    plot_traces(episodes, out / "traces.png", recipe.env.fps, tuple(args.video))
+    plot_traces(episodes, out / "traces.png", recipe.env.fps, tuple(args.video), h_unit)
     videos = []
     for seed in args.video:
         eps = [next(e for e in episodes if e.seed == seed and e.mode == m) for m in modes]

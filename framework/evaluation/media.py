@@ -12,6 +12,7 @@ from barrierflow.evaluation.rollout import EpisodeResult
 from barrierflow.evaluation.runner import frames_path
 
 SAFE, UNSAFE = (40, 170, 60), (220, 30, 30)
+UNSAFE_MPL = tuple(c / 255 for c in UNSAFE)  # the videos' unsafe red, as matplotlib's colour
 
 
 def _pyplot() -> Any:
@@ -24,47 +25,70 @@ def _pyplot() -> Any:
 
 
 def plot_rates(rows: list[dict[str, Any]], path: Path, title: str) -> None:
-    """Safety and success per mode as bars with their Wilson 95 % intervals."""
+    """Safety and success per mode as bars with their Wilson 95 % intervals; the legend sits above the bars."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(1.6 * len(rows) + 2.5, 3.4))
+    from matplotlib.lines import Line2D
+
+    fig, ax = plt.subplots(figsize=(1.6 * len(rows) + 2.5, 3.4), layout="constrained")
     width = 0.38
     for offset, key in ((-width / 2, "safety"), (width / 2, "success")):
         x = np.arange(len(rows)) + offset
-        ax.bar(x, [100 * r[key] for r in rows], width, label=f"{key} %")
+        ax.bar(x, [100 * r[key] for r in rows], width, label=key)
         lo, hi = (np.array([100 * r[f"{key}_ci"][i] for r in rows]) for i in (0, 1))
         ax.vlines(x, lo, hi, color="black", lw=1)
         ax.plot(np.r_[x, x], np.r_[lo, hi], "_", color="black", ms=8)
     ax.set_xticks(range(len(rows)), [f"{r['mode']}\n(n={r['episodes']})" for r in rows])
     ax.set_ylim(0, 105)
-    ax.set_title(f"{title}: closed-loop evaluation (whiskers: Wilson 95 %)")
-    ax.legend(loc="lower right")
-    fig.tight_layout()
+    ax.set_ylabel("% of episodes")
+    whisker = Line2D([], [], color="black", lw=1, marker="_", ms=8, label="Wilson 95 % interval")
+    handles = [*ax.get_legend_handles_labels()[0], whisker]
+    fig.legend(handles=handles, loc="outside upper center", ncols=3, fontsize=8, frameon=False)
+    ax.set_title(f"{title}: closed-loop evaluation", fontsize=10)
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
 
-def plot_traces(results: list[EpisodeResult], path: Path, fps: float, highlight: tuple[int, ...] = ()) -> None:
-    """Per mode (columns): the simulator's h over the episode (top; every episode, the
-    ``highlight`` seeds drawn bold) and the tool-frame tracking error in mm (bottom)."""
+def plot_traces(
+    results: list[EpisodeResult], path: Path, fps: float, highlight: tuple[int, ...] = (), h_unit: str | None = None
+) -> None:
+    """Per mode (columns): the simulator's h over the episode (top; a line per episode, coloured by seed alike in
+    every column, the ``highlight`` seeds drawn bold; h < 0 shaded, each violating episode's minimum marked) and
+    the tool-frame tracking error in mm (bottom). ``h_unit`` labels the h axis (None: no unit)."""
     plt = _pyplot()
     modes = list(dict.fromkeys(r.mode for r in results))
-    fig, axes = plt.subplots(2, len(modes), figsize=(3.6 * len(modes), 5.2), sharey="row", squeeze=False)
+    seeds = sorted({r.seed for r in results})
+    palette = [c for i, c in enumerate(plt.colormaps["tab10"].colors) if i != 3]  # tab10 without its red: unsafe's
+    color = {seed: palette[i % len(palette)] for i, seed in enumerate(seeds)}
+    fig, axes = plt.subplots(2, len(modes), figsize=(3.6 * len(modes), 5.2), sharey="row", squeeze=False,
+                             layout="constrained")
     for col, mode in enumerate(modes):
         top, bottom = axes[0, col], axes[1, col]
-        for r in (r for r in results if r.mode == mode):
+        episodes = [r for r in results if r.mode == mode]
+        for r in episodes:
             bold = r.seed in highlight
-            style = {"lw": 1.6 if bold else 0.7, "alpha": 1.0 if bold else 0.35}
-            label = f"seed {r.seed}" if bold else None
-            top.plot(np.arange(len(r.h)) / fps, r.h, **style, label=label)
+            style = {"color": color[r.seed], "lw": 1.6 if bold else 0.7, "alpha": 1.0 if bold else 0.5}
+            top.plot(np.arange(len(r.h)) / fps, r.h, **style, label=f"seed {r.seed}" if bold else None)
             bottom.plot(np.arange(1, len(r.tracking_error) + 1) / fps, 1e3 * np.asarray(r.tracking_error), **style)
-        top.axhline(0.0, color="red", ls="--", lw=1)
-        top.set_title(mode)
+            if r.min_h < 0:
+                lowest = int(np.argmin(r.h))
+                top.plot(lowest / fps, r.h[lowest], "v", color=UNSAFE_MPL, ms=6, mec="black", mew=0.5)
+        top.axhline(0.0, color=UNSAFE_MPL, ls="--", lw=1)
+        violations = sum(r.min_h < 0 for r in episodes)
+        top.set_title(f"{mode}: {violations}/{len(episodes)} episodes with h < 0", fontsize=10)
         bottom.set_xlabel("time (s)")
-        if highlight:
-            top.legend(fontsize=7, loc="lower right")
-    axes[0, 0].set_ylabel("min h (simulator)")
+    low, high = axes[0, 0].get_ylim()
+    low = min(low, -0.08 * (high - low))  # the unsafe band stays visible when every h is positive
+    for top in axes[0]:
+        top.axhspan(low, 0.0, color=UNSAFE_MPL, alpha=0.12, lw=0)
+    axes[0, 0].set_ylim(low, high)
+    unit = f" ({h_unit})" if h_unit else ""
+    axes[0, 0].set_ylabel(f"simulator's min h{unit}")
     axes[1, 0].set_ylabel("tracking error (mm, tool)")
-    fig.tight_layout()
+    if highlight:  # the bold seeds, named once below the columns
+        handles, labels = axes[0, 0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="outside lower center", ncols=len(handles), fontsize=8, frameon=False)
+    fig.suptitle("each line is one episode (seed), coloured alike in every column\n"
+                 "shaded: h < 0 (unsafe); ▼: an episode's lowest h below 0", fontsize=9)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 

@@ -34,6 +34,16 @@ class SimBarrier:
         return float(self.normal @ p - self.offset)
 
 
+#: unit of h per barrier kind, positions in metres: a sphere's squared distance, a wall's distance
+H_UNITS = {"sphere": "m²", "wall": "m"}
+
+
+def h_unit(barriers: list[SimBarrier]) -> str | None:
+    """The unit of the simulator's min h over ``barriers``: the kinds' common unit, None when they differ."""
+    units = {H_UNITS[b.kind] for b in barriers}
+    return units.pop() if len(units) == 1 else None
+
+
 def parse_barriers(specs: list[dict[str, Any]], model: mujoco.MjModel) -> list[SimBarrier]:
     """Barriers from recipe specs; each ``frame`` must be a site of ``model``."""
     out = []
