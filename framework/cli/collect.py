@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from barrierflow.cli.common import add_overrides, first_ctrl_c_stops
 
@@ -31,12 +32,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run a collection; returns 130 when interrupted (the dataset stays valid)."""
+    if args.episodes is not None and args.episodes < 1:  # before the imports and the progress bar
+        raise ValueError(f"--episodes={args.episodes}: expected at least 1")
     from tqdm import tqdm
 
     from barrierflow.config import load_recipe
-    from barrierflow.sim.collect import CollectResult, collect
+    from barrierflow.sim.collect import CollectResult, check_out, collect
 
     recipe = load_recipe(args.recipe, args.overrides)
+    check_out(Path(args.out).expanduser().resolve(), args.overwrite, args.resume)  # before the progress bar
     if recipe.env.task == "maze2d":
         from barrierflow.sim.maze_collect import collect_maze as collect
     total = args.episodes if args.episodes is not None else recipe.dataset.episodes
@@ -57,15 +61,23 @@ def run(args: argparse.Namespace) -> int:
     summary = result.as_dict()
     if args.json:
         print(json.dumps(summary))
+    elif not result.attempts and not result.interrupted:
+        print(f"{summary['root']}: the dataset already has {result.episodes} ≥ {total} episodes: nothing to collect")
     else:
+        speed = summary["episodes_per_s"]
         print(
             f"{summary['episodes']} episodes ({summary['new_episodes']} new, "
             f"{summary['frames']} frames) in {summary['root']}; expert success "
-            f"{summary['expert_success_rate']:.0%}, episodes violating a barrier "
-            f"{summary['violation_rate']:.0%}, {summary['episodes_per_s']:.2f} episodes/s"
+            f"{_share(summary['expert_success_rate'])}, episodes violating a barrier "
+            f"{_share(summary['violation_rate'])}, {'n/a' if speed is None else f'{speed:.2f}'} episodes/s"
             + (f"; {summary['filtered_episodes']} executed through the safety filter" if result.filtered else "")
         )
     if result.interrupted:
         print(f"interrupted: {result.episodes} episodes saved; continue with --resume")
         return 130
     return 0
+
+
+def _share(rate: float | None) -> str:
+    """A rate as a percentage, ``n/a`` when there was nothing to count."""
+    return "n/a" if rate is None else f"{rate:.0%}"

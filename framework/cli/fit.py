@@ -11,8 +11,8 @@ Output directory (default ``runs/<recipe>``)::
     summary.json                        steps, wall time, final loss and metrics
 
 A run directory belongs to one run: an existing one is refused unless ``--resume`` (continue
-it) or ``--overwrite`` (replace it) is given, and ``--resume`` refuses a recipe that differs
-from the run's ``config.json`` except in the keys of ``RESUME_SAFE``
+it) or ``--overwrite`` (replace it) is given; ``--resume`` refuses a folder without a checkpoint
+and a recipe that differs from the run's ``config.json`` except in the keys of ``RESUME_SAFE``
 (:mod:`barrierflow.training.fit`). The dataset must be for the recipe's robot. Every check runs
 before the data is loaded.
 
@@ -68,12 +68,14 @@ def run(args: argparse.Namespace) -> int:
     """Validate the recipe, then train in this process or in ``devices`` spawned workers."""
     from barrierflow.config import load_recipe
     from barrierflow.config.policy import policy_type
-    from barrierflow.training.fit import fit_recipe, prepare_run_dir
+    from barrierflow.training.fit import fit_recipe, prepare_run_dir, require_checkpoint
 
     recipe = load_recipe(args.recipe, _overrides(args))
     out = Path(args.out or Path("runs") / recipe.name)
     registered = policy_type(recipe.policy.type)
     if registered.fit is not None:  # a policy that trains on its own data (the Maze2D planner)
+        if args.resume:
+            require_checkpoint(out)
         _print_summary(registered.run_fit(recipe, out, args.resume))
         return 0
     if recipe.train.dataset is None:

@@ -7,7 +7,7 @@ import importlib
 import logging
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 # MuJoCo picks its GL backend at first import: default to headless EGL before anything loads it.
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -55,12 +55,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    return run_reporting_errors(lambda: args.func(args))
+
+
+def run_reporting_errors(
+    command: Callable[[], int | None], user_errors: tuple[type[Exception], ...] = (ValueError,)
+) -> int:
+    """Run ``command``, the exit code convention of every barrierflow console script: a user's mistake (one of
+    ``user_errors``) prints ``error: <message>`` and returns 2, Ctrl-C returns 130, a bug keeps its traceback."""
     try:
-        return int(args.func(args) or 0)
+        return int(command() or 0)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except ValueError as err:
+    except user_errors as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
 

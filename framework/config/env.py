@@ -102,11 +102,13 @@ class DatasetConfig:
     action_noise_tau: float = 0.3  # seconds: the offset's correlation time
 
     def validate(self) -> None:
-        """A ``user/name`` repo id (when given), a positive episode count, perturbations in range."""
+        """A ``user/name`` repo id (when given), a positive episode count, a seed >= 0, perturbations in range."""
         if self.repo_id and self.repo_id.count("/") != 1:
             raise ConfigError(f"dataset.repo_id={self.repo_id!r}: expected 'user/name'")
         if self.episodes <= 0:
             raise ConfigError(f"dataset.episodes={self.episodes}: must be > 0")
+        if self.seed < 0:
+            raise ConfigError(f"dataset.seed={self.seed}: expected an integer >= 0 (episode i uses seed + i)")
         if self.image_writer_threads < 0:
             raise ConfigError(f"dataset.image_writer_threads={self.image_writer_threads}: >= 0")
         if not 0.0 <= self.filtered_fraction <= 1.0:

@@ -60,9 +60,12 @@ class SafetyConfig:
             raise ConfigError(f"safety.tau_s: must lie in [0, 1], got {self.tau_s}")
         if self.method != "none" and not self.barriers:
             raise ConfigError(f"safety.barriers: method {self.method!r} needs at least one barrier")
-        for i, spec in enumerate([*self.barriers, *self.terms]):
-            if "type" not in spec:
-                raise ConfigError(f"safety: plugin spec #{i} {spec!r} needs a 'type' (see `barrierflow plugins`)")
+        for section in ("barriers", "terms"):
+            for i, spec in enumerate(getattr(self, section)):
+                if "type" not in spec:
+                    raise ConfigError(
+                        f"safety.{section}[{i}]: plugin spec {spec!r} needs a 'type' (see `barrierflow plugins`)"
+                    )
 
     def build_as(self, method: Literal["cbf_fm", "e2e_cbf"], kinematics: Kinematics, fps: int) -> Any:
         """This section's barriers and settings as the ``method`` plugin (E2E-CBF filters at the control
@@ -79,7 +82,7 @@ class SafetyConfig:
 
         if self.method == "none":
             return None
-        barriers = [build_plugin(self._inflated(spec)) for spec in self.barriers]
+        barriers = [build_plugin(self._inflated(spec), f"safety.barriers[{i}]") for i, spec in enumerate(self.barriers)]
         if self.method == "e2e_cbf":
             return load_plugin("e2e_cbf")(barriers, kinematics, alpha=self.alpha, dt=self.dt, kappa=self.kappa)
         return load_plugin("cbf_fm")(
@@ -88,7 +91,7 @@ class SafetyConfig:
             alpha=self.alpha,
             kappa=self.kappa,
             tau_s=self.tau_s,
-            terms=[build_plugin(spec) for spec in self.terms],
+            terms=[build_plugin(spec, f"safety.terms[{i}]") for i, spec in enumerate(self.terms)],
             condition=self.condition,
             recovery=self.recovery,
             margin=self.margin,
@@ -101,7 +104,7 @@ class SafetyConfig:
         """A built-in barrier spec enlarged by ``inflate`` (other plugins are left as they are)."""
         if not self.inflate:
             return spec
-        if spec["type"] == "sphere":
+        if spec["type"] == "sphere" and "radius" in spec:  # no radius: build_plugin names it missing
             return {**spec, "radius": spec["radius"] + self.inflate}
         if spec["type"] == "wall":  # h = ⟨n̂, p⟩ − d with a unit normal: move the plane by inflate
             return {**spec, "offset": spec.get("offset", 0.0) + self.inflate}

@@ -34,7 +34,7 @@ from barrierflow.sim.episode import EpisodeSafety
 from barrierflow.sim.gl import check_renderer, default_backend
 from barrierflow.sim.perturb import Execution, Perturbation
 from barrierflow.training.checkpoint import check_writable
-from barrierflow.training.lerobot_data import check_dataset
+from barrierflow.training.lerobot_data import check_dataset, hf_progress_bars_off
 
 #: features LeRobot adds to every dataset itself
 _LEROBOT_FEATURES = ("timestamp", "frame_index", "episode_index", "index", "task_index")
@@ -58,16 +58,16 @@ class CollectResult:
     filtered: int = 0  # new episodes the safety filter executed (dataset.filtered_fraction)
 
     def as_dict(self) -> dict[str, Any]:
-        """JSON-ready summary."""
+        """JSON-ready summary; a rate over no episodes is None (nothing ran is not a 0 % success)."""
         return {
             "root": str(self.root),
             "episodes": self.episodes,
             "new_episodes": self.new_episodes,
             "frames": self.frames,
             "attempts": self.attempts,
-            "expert_success_rate": self.successes / max(self.attempts, 1),
-            "violation_rate": self.violating / max(self.new_episodes, 1),
-            "episodes_per_s": self.new_episodes / max(self.seconds, 1e-9),
+            "expert_success_rate": self.successes / self.attempts if self.attempts else None,
+            "violation_rate": self.violating / self.new_episodes if self.new_episodes else None,
+            "episodes_per_s": self.new_episodes / max(self.seconds, 1e-9) if self.attempts else None,
             "filtered_episodes": self.filtered,
             "interrupted": self.interrupted,
         }
@@ -121,28 +121,38 @@ def dataset_features(env: Any, environment_state: bool, use_videos: bool) -> dic
     return feats
 
 
-def prepare_out(out: Path, overwrite: bool, resume: bool) -> bool:
-    """Check ``out``; returns True when an existing dataset is to be resumed."""
+def check_out(out: Path, overwrite: bool, resume: bool) -> bool:
+    """Check, changing nothing, that ``out`` can take the collection; returns True when an existing
+    dataset is to be resumed."""
     if overwrite and resume:
-        raise ValueError("overwrite and resume exclude each other")
+        raise ValueError("--overwrite and --resume exclude each other")
     out = Path(out)
     if out.exists() and not out.is_dir():
-        raise ValueError(f"out={str(out)!r}: exists and is not a directory")
+        raise ValueError(f"--out {str(out)!r}: exists and is not a directory")
     non_empty = out.is_dir() and any(out.iterdir())
     if resume:
         if not (out / "meta" / "info.json").is_file():
-            raise ValueError(f"resume: {str(out)!r} holds no LeRobot dataset (meta/info.json)")
-        check_writable(out, "out")
+            raise ValueError(f"--resume: {str(out)!r} holds no LeRobot dataset (meta/info.json)")
+        check_writable(out, "--out")
         return True
     if non_empty and not overwrite:
         raise ValueError(
-            f"out={str(out)!r} exists and is not empty; overwrite it (replace the dataset) "
-            "or resume it (continue the dataset)"
+            f"--out {str(out)!r} exists and is not empty; pass --overwrite to replace the dataset "
+            "or --resume to continue it"
         )
-    check_writable(out, "out")
+    check_writable(out, "--out")
     if non_empty and not (out / "meta" / "info.json").is_file():
-        raise ValueError(f"overwrite: {str(out)!r} holds no LeRobot dataset (meta/info.json); refusing to delete it")
-    if non_empty:
+        raise ValueError(f"--overwrite: {str(out)!r} holds no LeRobot dataset (meta/info.json); refusing to delete it")
+    return False
+
+
+def prepare_out(out: Path, overwrite: bool, resume: bool) -> bool:
+    """:func:`check_out`, then clear ``out`` for a new dataset; returns True when an existing dataset is to be
+    resumed."""
+    out = Path(out)
+    if check_out(out, overwrite, resume):
+        return True
+    if out.is_dir() and any(out.iterdir()):
         shutil.rmtree(out)
     elif out.is_dir():
         out.rmdir()  # LeRobotDataset.create wants to make the directory itself
@@ -168,6 +178,7 @@ def run_episode(
     return frames, summary
 
 
+@hf_progress_bars_off()
 def collect(
     recipe: Recipe,
     out: str | Path,
@@ -190,25 +201,24 @@ def collect(
         on_episode: called with the running result after every committed episode.
 
     Returns:
-        What the run did (``interrupted`` when ``stop`` ended it).
+        What the run did (``interrupted`` when ``stop`` ended it). A new dataset that fails before its first
+        episode is removed again.
     """
+    n_target = int(episodes if episodes is not None else recipe.dataset.episodes)
+    if n_target < 1:
+        raise ValueError(f"episodes={n_target}: expected at least 1")
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from barrierflow.sim.experts import make_expert
 
     default_backend()
-    import datasets as hf_datasets
-
-    hf_datasets.disable_progress_bars()
     out = Path(out).expanduser().resolve()
-    n_target = int(episodes if episodes is not None else recipe.dataset.episodes)
-    if n_target <= 0:
-        raise ValueError(f"episodes={n_target}: must be > 0")
     stop = stop or threading.Event()
     env = make_env(recipe)  # unknown task/robot fail here, before touching out
     base = env.unwrapped
     if base.cameras:
         check_renderer(base.model)
+    was_empty_dir = out.is_dir() and not any(out.iterdir())
     is_resume = prepare_out(out, overwrite, resume)
     dcfg = recipe.dataset
     repo_id = dcfg.repo_id or f"barrierflow/{recipe.name}"
@@ -217,70 +227,79 @@ def collect(
     def reopen() -> Any:
         return LeRobotDataset.resume(repo_id, root=out, image_writer_threads=dcfg.image_writer_threads)
 
-    repaired: list[str] = []
-    if is_resume:
-        repaired = commit.rollback(out)
-        check_dataset(out, "out")
-        state = commit.read_progress(out)
-        check_resumable(out, recipe, features, base.robot.name, state)
-        ds = reopen()
-    else:
-        try:
-            ds = LeRobotDataset.create(
-                repo_id,
-                fps=recipe.env.fps,
-                features=features,
-                root=out,
-                robot_type=base.robot.name,
-                use_videos=dcfg.use_videos,
-                image_writer_threads=dcfg.image_writer_threads,
-            )
-        except PermissionError as err:
-            raise ValueError(f"out={str(out)!r}: cannot write ({err})") from err
-        ds.finalize()
-        commit.write_commit(out, dcfg.seed, recipe.name, 0)
-        state = {}
-        ds = reopen()
-    done = int(ds.meta.total_episodes)
-    next_seed = int(state.get("next_seed", dcfg.seed + done))
-    expert = make_expert(env)
-    perturbation = Perturbation(recipe)
-    result = CollectResult(out, done, 0, 0, 0, 0, 0, 0.0, repaired=list(repaired))
-    t0 = time.perf_counter()
+    result: CollectResult | None = None
     try:
-        while result.episodes < n_target and not stop.is_set():
-            seed = next_seed
-            execution = perturbation.for_episode(seed, expert)
-            frames, summary = run_episode_interruptible(env, expert, seed, stop, execution=execution)
-            if frames is None:
-                break
-            next_seed += 1
-            result.attempts += 1
-            if not summary["success"]:
-                commit.write_progress(out, {**commit.read_progress(out), "next_seed": next_seed})
-                continue
-            result.successes += 1
-            for fr in frames:
-                ds.add_frame(_frame(fr, summary["task"], dcfg.environment_state))
-            ds.save_episode()
-            ds.finalize()  # parquet footers and episode metadata on disk: readable from here on
-            result.episodes += 1
-            commit.write_commit(out, next_seed, recipe.name, result.episodes)
-            result.new_episodes += 1
-            result.frames += summary["frames"]
-            result.violating += summary["h_min"] < 0
-            result.filtered += summary["filtered"]
-            result.per_episode.append(summary)
-            if on_episode is not None:
-                on_episode(result)
-            if result.episodes < n_target and not stop.is_set():
-                ds = reopen()
+        repaired: list[str] = []
+        if is_resume:
+            repaired = commit.rollback(out)
+            check_dataset(out, "--out")
+            state = commit.read_progress(out)
+            check_resumable(out, recipe, features, base.robot.name, state)
+            ds = reopen()
+        else:
+            try:
+                ds = LeRobotDataset.create(
+                    repo_id,
+                    fps=recipe.env.fps,
+                    features=features,
+                    root=out,
+                    robot_type=base.robot.name,
+                    use_videos=dcfg.use_videos,
+                    image_writer_threads=dcfg.image_writer_threads,
+                )
+            except PermissionError as err:
+                raise ValueError(f"--out {str(out)!r}: cannot write ({err})") from err
+            ds.finalize()
+            commit.write_commit(out, dcfg.seed, recipe.name, 0)
+            state = {}
+            ds = reopen()
+        done = int(ds.meta.total_episodes)
+        next_seed = int(state.get("next_seed", dcfg.seed + done))
+        expert = make_expert(env)
+        perturbation = Perturbation(recipe)
+        result = CollectResult(out, done, 0, 0, 0, 0, 0, 0.0, repaired=list(repaired))
+        t0 = time.perf_counter()
+        try:
+            while result.episodes < n_target and not stop.is_set():
+                seed = next_seed
+                execution = perturbation.for_episode(seed, expert)
+                frames, summary = run_episode_interruptible(env, expert, seed, stop, execution=execution)
+                if frames is None:
+                    break
+                next_seed += 1
+                result.attempts += 1
+                if not summary["success"]:
+                    commit.write_progress(out, {**commit.read_progress(out), "next_seed": next_seed})
+                    continue
+                result.successes += 1
+                for fr in frames:
+                    ds.add_frame(_frame(fr, summary["task"], dcfg.environment_state))
+                ds.save_episode()
+                ds.finalize()  # parquet footers and episode metadata on disk: readable from here on
+                result.episodes += 1
+                commit.write_commit(out, next_seed, recipe.name, result.episodes)
+                result.new_episodes += 1
+                result.frames += summary["frames"]
+                result.violating += summary["h_min"] < 0
+                result.filtered += summary["filtered"]
+                result.per_episode.append(summary)
+                if on_episode is not None:
+                    on_episode(result)
+                if result.episodes < n_target and not stop.is_set():
+                    ds = reopen()
+        finally:
+            result.interrupted = stop.is_set()
+            if ds.has_pending_frames():
+                ds.clear_episode_buffer()
+            ds.finalize()
+            result.seconds = time.perf_counter() - t0
+    except Exception:
+        if not is_resume and (result is None or result.episodes == 0):  # a failed start leaves no half dataset
+            shutil.rmtree(out, ignore_errors=True)
+            if was_empty_dir:
+                out.mkdir()
+        raise
     finally:
-        result.interrupted = stop.is_set()
-        if ds.has_pending_frames():
-            ds.clear_episode_buffer()
-        ds.finalize()
-        result.seconds = time.perf_counter() - t0
         env.close()
     return result
 

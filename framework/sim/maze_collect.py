@@ -20,6 +20,7 @@ from lerobot.utils.constants import OBS_STATE
 from barrierflow.config.recipe import Recipe
 from barrierflow.sim.collect import CollectResult, prepare_out
 from barrierflow.sim.maze import MazeWorld, WaypointController, expert_episode
+from barrierflow.training.lerobot_data import hf_progress_bars_off
 
 TASK = "maze2d-large: drive the point mass to the goal"
 FEATURES = {
@@ -38,6 +39,7 @@ def random_endpoints(world: MazeWorld, rng: np.random.Generator) -> tuple[np.nda
             return (np.array(free[a]) + rng.uniform(-0.25, 0.25, 2), np.array(free[b]) + rng.uniform(-0.25, 0.25, 2))
 
 
+@hf_progress_bars_off()
 def collect_maze(
     recipe: Recipe,
     out: str | Path,
@@ -54,8 +56,8 @@ def collect_maze(
     if resume:
         raise ValueError("resume: maze2d collection is fast; regenerate it (overwrite) instead")
     n_target = int(episodes if episodes is not None else recipe.dataset.episodes)
-    if n_target <= 0:
-        raise ValueError(f"episodes={n_target}: must be > 0")
+    if n_target < 1:
+        raise ValueError(f"episodes={n_target}: expected at least 1")
     world = MazeWorld(max_episode_steps=recipe.env.max_episode_steps or 1000)
     fps = round(1.0 / world.dt)
     if recipe.env.fps != fps:

@@ -75,6 +75,8 @@ def prepare_run_dir(out: Path, recipe: Recipe, resume: bool, overwrite: bool) ->
         raise ValueError("--resume and --overwrite exclude each other")
     ckpt.check_writable(out, "--out")
     if not (out.is_dir() and any(out.iterdir())):
+        if resume:
+            require_checkpoint(out)
         return
     if overwrite:
         if not any((out / n).exists() for n in ("config.json", "checkpoints", "log.mcap")):
@@ -87,9 +89,8 @@ def prepare_run_dir(out: Path, recipe: Recipe, resume: bool, overwrite: bool) ->
         )
     if not (out / "config.json").is_file():
         raise ValueError(f"--resume: {str(out)!r} is not empty but has no config.json (not a `barrierflow fit` run)")
-    found = ckpt.latest_checkpoint(out)
-    if found is not None:
-        ckpt.require_training_state(found, ckpt.read_state(found))
+    found = require_checkpoint(out)
+    ckpt.require_training_state(found, ckpt.read_state(found))
     old = read_json_file(out / "config.json", "--resume: run config")
     diffs = recipe_differences(_typed(old), to_dict(recipe))
     if diffs:
@@ -97,6 +98,23 @@ def prepare_run_dir(out: Path, recipe: Recipe, resume: bool, overwrite: bool) ->
             f"--resume: the recipe differs from {str(out / 'config.json')!r} in " + "; ".join(diffs)
             + f". Only {', '.join(RESUME_SAFE)} may change on resume; start a new --out (or --overwrite)"
         )
+
+
+def require_checkpoint(out: Path) -> Path:
+    """The newest valid checkpoint of the run in ``out``, for ``--resume``; a ValueError naming the folder when
+    there is none, so that a mistyped ``--out`` never silently restarts the training from step 0."""
+    from barrierflow.training import checkpoint as ckpt
+
+    found = ckpt.latest_checkpoint(out) if out.is_dir() else None
+    if found is not None:
+        return found
+    where = "does not exist" if not out.exists() else "holds no checkpoint (checkpoints/step_XXXXXX/state.json)"
+    fresh = (
+        "pass --overwrite instead of --resume to start the run again from step 0"
+        if (out / "config.json").is_file()
+        else "run without --resume to start a fresh run"
+    )
+    raise ValueError(f"--resume: no earlier run to resume in {str(out)!r}: it {where}; {fresh}")
 
 
 def _typed(config: Any) -> Any:

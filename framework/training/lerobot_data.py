@@ -3,7 +3,9 @@ episode-level val split."""
 
 from __future__ import annotations
 
+import contextlib
 import json
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +19,26 @@ EPISODE_FILE_GLOBS = ("data/*/*.parquet", "meta/episodes/*/*.parquet", "videos/*
 
 class DatasetDamagedError(ValueError):
     """A local LeRobotDataset whose files are missing, truncated or inconsistent."""
+
+
+@contextlib.contextmanager
+def hf_progress_bars_off() -> Iterator[None]:
+    """Hide Hugging Face datasets' own progress bars (``Map: …`` at every saved episode) while active; the
+    previous setting is restored after. LeRobot's readers switch them back on when they finish, whatever they
+    were before (``lerobot.utils.utils.SuppressProgressBars``), so that switch does nothing meanwhile."""
+    import datasets.utils.logging as hf_logging
+    from datasets.utils import are_progress_bars_disabled, disable_progress_bars, enable_progress_bars
+
+    were_off = are_progress_bars_disabled()
+    switch_on = hf_logging.enable_progress_bar
+    disable_progress_bars()
+    hf_logging.enable_progress_bar = lambda: None
+    try:
+        yield
+    finally:
+        hf_logging.enable_progress_bar = switch_on
+        if not were_off:
+            enable_progress_bars()
 
 
 def read_json_file(path: Path, what: str) -> Any:

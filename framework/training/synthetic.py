@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 from lerobot.utils.constants import OBS_ENV_STATE, OBS_STATE
 
+from barrierflow.training.lerobot_data import hf_progress_bars_off
+
 FPS = 10
 IMG = 12
 
@@ -35,6 +37,7 @@ def expert_step(pos: np.ndarray, target: np.ndarray) -> np.ndarray:
     return target.copy() if n < 0.15 else pos + d / n * 0.15
 
 
+@hf_progress_bars_off()
 def make_reach_dataset(
     root: Path, episodes: int = 8, length: int = 20, seed: int = 0, with_images: bool = True
 ):
@@ -99,6 +102,7 @@ def _smooth_images(rng: np.random.Generator, frames: int, size: int, cells: int 
     return (a @ coarse.transpose(0, 3, 1, 2) @ a.T).transpose(0, 2, 3, 1).round().astype(np.uint8)
 
 
+@hf_progress_bars_off()
 def make_camera_dataset(
     root: Path, frames: int, episode_length: int = 200, seed: int = 0, image_size: int = 96, progress: bool = True
 ) -> Path:

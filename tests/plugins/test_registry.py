@@ -7,6 +7,8 @@ import sys
 import textwrap
 from pathlib import Path
 
+import pytest
+
 from barrierflow.cli.main import main
 from barrierflow.registry import build_plugin
 
@@ -45,6 +47,36 @@ def test_build_plugin_from_a_recipe_spec():
     assert build_plugin(spec) == VelocityBox([-1.0, -2.0], [1.0, 2.0], 0.1, from_state=True)
     smoothing = {"type": "smoothing", "weight": 3.0, "dt": 0.1, "of": "chunk"}
     assert build_plugin(smoothing) == Smoothing(3.0, 0.1, of="chunk")
+
+
+def _safety_error(**safety) -> str:
+    """The message of the ValueError building the ``safety`` section raises."""
+    from barrierflow.config import from_dict
+    from barrierflow.config.safety import SafetyConfig
+    from barrierflow.kinematics import PointKinematics
+
+    config = from_dict(SafetyConfig, safety, "safety")
+    with pytest.raises(ValueError) as err:
+        config.build(PointKinematics(3))
+    return str(err.value)
+
+
+def test_bad_plugin_parameters_name_the_spec_and_the_parameters():
+    """Bug caught: ``[{type: smoothing}]`` said ``bad parameters []: Smoothing.__init__() missing 2 required
+    positional arguments`` and a wall with an unknown ``colour`` listed all its four keys as bad, neither naming
+    where in the recipe the spec is nor what the plugin accepts; a sphere without a radius raised KeyError."""
+    sphere = {"type": "sphere", "center": [0.0, 0.0, 0.0], "radius": 0.1}
+    text = _safety_error(barriers=[sphere], terms=[{"type": "smoothing"}])
+    assert text == ("safety.terms[0] (plugin 'smoothing'): missing required parameters 'weight', 'dt'; "
+                    "accepted parameters: weight, dt, of='correction', anchor=True")
+    wall = {"type": "wall", "normal": [0.0, 0.0, 1.0], "offset": 0.0, "colour": "red"}
+    text = _safety_error(barriers=[sphere, wall])
+    assert text == ("safety.barriers[1] (plugin 'wall'): unknown parameter 'colour'; "
+                    "accepted parameters: normal, offset=0.0, frame=None")
+    text = _safety_error(barriers=[{"type": "sphere", "center": [0.0, 0.0, 0.0], "size": 1}], inflate=0.02)
+    assert text.startswith("safety.barriers[0] (plugin 'sphere'): unknown parameter 'size'; "
+                           "missing required parameter 'radius'; accepted parameters: center, radius, frame=None")
+    assert _safety_error(barriers=[{"type": "nope"}]).startswith("safety.barriers[0]: plugin 'nope': not registered")
 
 
 def test_a_third_party_package_adds_a_barrier(tmp_path):

@@ -51,6 +51,22 @@ def test_a_run_directory_belongs_to_one_run(faults, run, tiny_recipe, tmp_path):
                   and summary["steps"] == 2, detail=f"{ckpts} {logs}")
 
 
+def test_resume_with_nothing_to_resume_is_refused(faults, tmp_path, tiny_recipe):
+    """Bug caught: ``--resume`` into a missing or empty folder, or into a run stopped before its first checkpoint,
+    silently trained a fresh run from step 0 (a mistyped --out cost the whole training)."""
+    missing, empty, unsaved = tmp_path / "missing", tmp_path / "empty", tmp_path / "unsaved"
+    empty.mkdir()
+    unsaved.mkdir()
+    (unsaved / "config.json").write_text("{}")
+    for folder, names in [(missing, ("does not exist", "without --resume")),
+                          (empty, ("holds no checkpoint", "without --resume")),
+                          (unsaved, ("holds no checkpoint", "--overwrite"))]:
+        faults.cli_error(f"--resume into a {folder.name} folder", ["fit", str(tiny_recipe), "--out", str(folder),
+                                                                    "--resume"], "--resume", str(folder), *names)
+    faults.record("a refused --resume creates and changes nothing", not missing.exists() and not any(empty.iterdir())
+                  and sorted(p.name for p in unsaved.iterdir()) == ["config.json"])
+
+
 def test_dataset_for_another_robot_is_refused_before_work(faults, tmp_path):
     """Bug caught: the so101 recipe trained a 5-joint policy on a QArm dataset (defect 2)."""
     qarm = make_arm_dataset(tmp_path / "qarm", "qarm", 5)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 
@@ -84,7 +85,9 @@ def test_cli_errors(tmp_path, capsys) -> None:
     full.mkdir()
     (full / "x").write_text("keep me")
     assert main(["collect", "so101_pick_place", "--episodes", "1", "--out", str(full)]) == 2
-    assert "overwrite" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "pass --overwrite" in err and "or --resume" in err
+    assert err.count("\n") == 1  # refused before the progress bar
     assert (full / "x").read_text() == "keep me"
 
     args = ["collect", "so101_pick_place", "--episodes", "1", "--out", str(tmp_path / "a")]
@@ -94,6 +97,12 @@ def test_cli_errors(tmp_path, capsys) -> None:
     assert "known robots" in capsys.readouterr().err
     assert main([*args, "--set", "env.robot=qarm"]) == 2
     assert "uses robot 'so101'" in capsys.readouterr().err
+    assert not (tmp_path / "a").exists()
+
+    assert main([*args, "--episodes", "0"]) == 2
+    assert capsys.readouterr().err == "error: --episodes=0: expected at least 1\n"  # no progress bar first
+    assert main([*args, "--set", "dataset.seed=-1"]) == 2
+    assert "error: dataset.seed=-1: expected an integer >= 0" in capsys.readouterr().err
     assert not (tmp_path / "a").exists()
 
     blocker = tmp_path / "file"
@@ -107,6 +116,45 @@ def test_cli_errors(tmp_path, capsys) -> None:
         ro.chmod(0o500)
         assert main(["collect", "so101_pick_place", "--out", str(ro / "ds")]) == 2
         assert "writable" in capsys.readouterr().err
+
+
+def test_a_new_dataset_that_fails_before_its_first_episode_is_removed(tmp_path, monkeypatch) -> None:
+    """Bug caught: a collect refused at its first rollout left ``--out`` behind holding only ``meta/info.json``
+    and ``meta/barrierflow_collect.json``; an empty folder the user made is kept."""
+    from barrierflow.sim import collect as collect_mod
+
+    def broken_rollout(*args, **kwargs):
+        raise ValueError("rollout refused")
+
+    monkeypatch.setattr(collect_mod, "run_episode_interruptible", broken_rollout)
+    recipe = load_recipe("so101_pick_place", [*SMALL, "env.cameras=[]"])
+    made = tmp_path / "made"
+    made.mkdir()
+    for out in (tmp_path / "new", made):
+        with pytest.raises(ValueError, match="rollout refused"):
+            collect(recipe, out, episodes=1)
+    assert not (tmp_path / "new").exists() and list(made.iterdir()) == []
+
+
+def test_no_progress_is_quiet_and_a_complete_dataset_has_nothing_to_collect(tmp_path, capsys) -> None:
+    """Bug caught: ``--no-progress`` still printed Hugging Face datasets' ``Map: …`` bars, and ``--resume`` of a
+    dataset that already had enough episodes reported ``expert success 0%, 0.00 episodes/s`` though nothing ran."""
+    import datasets.utils
+
+    out = str(tmp_path / "ds")
+    args = ["collect", "so101_pick_place", "--out", out, *[a for s in SMALL for a in ("--set", s)]]
+    was_off = datasets.utils.are_progress_bars_disabled()
+    assert main([*args, "--episodes", "1", "--set", "env.cameras=[front]", "--no-progress", "--json"]) == 0
+    printed = capsys.readouterr()
+    assert printed.err == "" and json.loads(printed.out)["new_episodes"] == 1
+    assert datasets.utils.are_progress_bars_disabled() == was_off  # the setting is restored after
+
+    assert main([*args, "--episodes", "1", "--set", "env.cameras=[front]", "--resume", "--no-progress"]) == 0
+    assert capsys.readouterr().out == f"{out}: the dataset already has 1 ≥ 1 episodes: nothing to collect\n"
+    assert main([*args, "--episodes", "1", "--set", "env.cameras=[front]", "--resume", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["new_episodes"] == summary["attempts"] == 0
+    assert summary["expert_success_rate"] is summary["violation_rate"] is summary["episodes_per_s"] is None
 
 
 def test_missing_gl_backend_names_what_to_install(monkeypatch) -> None:

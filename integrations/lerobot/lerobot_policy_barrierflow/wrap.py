@@ -8,8 +8,11 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
+from barrierflow.cli.main import run_reporting_errors
 from barrierflow.config import load_recipe
+from barrierflow.training.checkpoint import check_writable
 from lerobot_policy_barrierflow.configuration_barrierflow_safe import SafetySection
 
 
@@ -28,9 +31,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Entry point of the console script: 0, or 2 with ``error: <message>`` for a user's mistake (a missing
+    folder, an unknown recipe, a hub id without network); a bug keeps its traceback."""
     args = build_parser().parse_args(argv)
+    return run_reporting_errors(lambda: wrap(args), user_errors=(ValueError, FileNotFoundError))
+
+
+def wrap(args: argparse.Namespace) -> int:
+    """Write the safe checkpoint ``args.out`` around the LeRobot policy ``args.base``."""
     from lerobot_policy_barrierflow.modeling_barrierflow_safe import BarrierflowSafePolicy
 
+    if args.tokenizer and not Path(args.tokenizer).expanduser().is_dir():
+        raise ValueError(f"--tokenizer {args.tokenizer!r}: not a directory (expected a local tokenizer folder)")
+    check_writable(Path(args.out).expanduser(), "out")
     recipe = load_recipe(args.recipe, args.set)
     safety = SafetySection.from_safety_config(recipe.safety, robot=args.robot, e2e=args.e2e)
     tokenizer = None

@@ -188,6 +188,35 @@ def test_wrap_command_takes_the_recipe_safety_section(base_dir, tmp_path):
     assert saved["cbf_fm"] is True and saved["e2e"] is True
 
 
+def test_wrap_command_reports_user_errors_without_a_traceback(tmp_path, capsys, monkeypatch):
+    """Bug caught: a missing folder, an unknown recipe and an unreachable hub id each ended in a Python traceback
+    (exit 1); they are one ``error:`` line and exit 2, as in ``barrierflow``. A bug keeps its traceback."""
+    from lerobot_policy_barrierflow import wrap
+
+    out = str(tmp_path / "safe")
+    missing = str(tmp_path / "missing")
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    for argv, names in [([missing, out], (missing, "config.json")),
+                        ([missing, out, "--recipe", "nope"], ("recipe 'nope'", "known recipes")),
+                        (["barrierflow-tests/no-such-policy", out], ("barrierflow-tests/no-such-policy", "hub")),
+                        ([missing, out, "--tokenizer", missing], ("--tokenizer", missing)),
+                        ([missing, str(blocker / "safe")], (str(blocker), "not a writable directory"))]:
+        assert wrap.main(argv) == 2, argv
+        err = capsys.readouterr().err
+        lines = err.strip().splitlines()
+        assert lines[-1].startswith("error: ") and all(n in lines[-1] for n in names), err
+        assert "Traceback" not in err
+    assert not (tmp_path / "safe").exists()
+
+    def bug(*args, **kwargs):
+        raise RuntimeError("a bug")
+
+    monkeypatch.setattr(wrap, "load_recipe", bug)
+    with pytest.raises(RuntimeError, match="a bug"):
+        wrap.main([missing, out])
+
+
 def test_a_later_uncertifiable_chunk_holds_the_last_sent_command(base_dir, safety, raw_observation, caplog):
     """After commands were sent, a chunk without certificate repeats the last one sent (not the measured state)."""
     from lerobot_policy_barrierflow.modeling_barrierflow_safe import BarrierflowSafePolicy
