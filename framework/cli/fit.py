@@ -76,6 +76,8 @@ def run(args: argparse.Namespace) -> int:
     if registered.fit is not None:  # a policy that trains on its own data (the Maze2D planner)
         if args.resume:
             require_checkpoint(out)
+        else:  # an earlier run is kept unless --overwrite, as for the Trainer's runs
+            prepare_run_dir(out, recipe, False, args.overwrite)
         _print_summary(registered.run_fit(recipe, out, args.resume))
         return 0
     if recipe.train.dataset is None:

@@ -109,6 +109,8 @@ def filter_kinematics(robot_name: str, barriers: list[dict[str, Any]]) -> Any:
         frame = spec.get("frame")
         if frame is None or frame in frames:
             continue
+        if not isinstance(frame, str):
+            raise ValueError(f"safety.barriers[{i}].frame={frame!r}: expected a frame's name (a string)")
         try:
             robot.kinematics(frame)
         except ValueError as err:

@@ -306,6 +306,8 @@ def camera_run(tmp_path_factory):
         (("--modes", "none", "cbf"), FAST, "--modes: unknown mode 'cbf'"),
         ((), [*FAST, "safety.barriers=[{type: sphere, center: [0.2, 0, 0.03], radius: 0.05, frame: elbow}]"],
          "safety.barriers[0].frame='elbow': robot 'so101' has no such frame"),
+        ((), [*FAST, "safety.barriers=[{type: sphere, center: [0.2, 0, 0.03], radius: 0.05, frame: 3}]"],
+         "safety.barriers[0].frame=3: expected a frame's name (a string)"),
         (("--workers", "0"), FAST, "--workers=0"),
         (("--batch", "0"), FAST, "--batch=0: expected at least 1"),
         (("--video", "5"), FAST, "--video 5: not an evaluated seed"),
@@ -315,8 +317,8 @@ def camera_run(tmp_path_factory):
         (("--lerobot-dir", "/nonexistent_pi0"), FAST, "--lerobot-dir '/nonexistent_pi0': policy.type='native' loads "
          "its run's own checkpoint"),
     ],
-    ids=["chunk_size", "mode", "barrier_frame", "workers", "batch", "video_seed", "seed", "architecture",
-         "lerobot_dir"],
+    ids=["chunk_size", "mode", "barrier_frame", "barrier_frame_type", "workers", "batch", "video_seed", "seed",
+         "architecture", "lerobot_dir"],
 )
 def test_bad_input_fails_before_any_episode(tiny_run, tmp_path, capsys, extra, overrides, message):
     assert run_eval(tiny_run, tmp_path / "out", *extra, overrides=overrides) == 2

@@ -67,6 +67,17 @@ def test_resume_with_nothing_to_resume_is_refused(faults, tmp_path, tiny_recipe)
                   and sorted(p.name for p in unsaved.iterdir()) == ["config.json"])
 
 
+def test_the_planners_fit_keeps_an_earlier_run_unless_overwritten(faults, tmp_path):
+    """Bug caught: ``fit maze2d`` (the planner trains on its own data) wrote over an earlier run's folder."""
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "config.json").write_text("{}")
+    faults.cli_error("fit maze2d into an earlier run", ["fit", "maze2d", "--out", str(run)], "already holds a run",
+                     "--overwrite")
+    faults.record("the refused fit leaves the earlier run", sorted(p.name for p in run.iterdir())
+                  == ["checkpoints", "config.json"])
+
+
 def test_dataset_for_another_robot_is_refused_before_work(faults, tmp_path):
     """Bug caught: the so101 recipe trained a 5-joint policy on a QArm dataset (defect 2)."""
     qarm = make_arm_dataset(tmp_path / "qarm", "qarm", 5)
