@@ -72,6 +72,9 @@ def run(args: argparse.Namespace) -> int:
             f"{_share(summary['violation_rate'])}, {'n/a' if speed is None else f'{speed:.2f}'} episodes/s"
             + (f"; {summary['filtered_episodes']} executed through the safety filter" if result.filtered else "")
         )
+    if result.interrupted and result.kept_previous:
+        print(f"interrupted before the first new episode: the earlier dataset ({result.episodes} episodes) is kept")
+        return 130
     if result.interrupted:
         print(f"interrupted: {result.episodes} episodes saved; continue with --resume")
         return 130

@@ -17,6 +17,7 @@ episode in progress is then dropped and every committed one kept.
 
 from __future__ import annotations
 
+import os
 import shutil
 import threading
 import time
@@ -56,6 +57,7 @@ class CollectResult:
     per_episode: list[dict[str, Any]] = field(default_factory=list)
     repaired: list[str] = field(default_factory=list)  # what resuming rolled back (an interrupted save)
     filtered: int = 0  # new episodes the safety filter executed (dataset.filtered_fraction)
+    kept_previous: bool = False  # an --overwrite stopped before its first episode: the earlier dataset is kept
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready summary; a rate over no episodes is None (nothing ran is not a 0 % success)."""
@@ -70,6 +72,7 @@ class CollectResult:
             "episodes_per_s": self.new_episodes / max(self.seconds, 1e-9) if self.attempts else None,
             "filtered_episodes": self.filtered,
             "interrupted": self.interrupted,
+            "kept_previous": self.kept_previous,
         }
 
 
@@ -219,6 +222,7 @@ def collect(
     if base.cameras:
         check_renderer(base.model)
     was_empty_dir = out.is_dir() and not any(out.iterdir())
+    replaced = _set_aside(out) if overwrite and not resume and out.is_dir() and not was_empty_dir else None
     is_resume = prepare_out(out, overwrite, resume)
     dcfg = recipe.dataset
     repo_id = dcfg.repo_id or f"barrierflow/{recipe.name}"
@@ -278,6 +282,9 @@ def collect(
                 ds.finalize()  # parquet footers and episode metadata on disk: readable from here on
                 result.episodes += 1
                 commit.write_commit(out, next_seed, recipe.name, result.episodes)
+                if replaced is not None:  # the new dataset has an episode: the one it replaces goes
+                    shutil.rmtree(replaced, ignore_errors=True)
+                    replaced = None
                 result.new_episodes += 1
                 result.frames += summary["frames"]
                 result.violating += summary["h_min"] < 0
@@ -298,10 +305,37 @@ def collect(
             shutil.rmtree(out, ignore_errors=True)
             if was_empty_dir:
                 out.mkdir()
+            _restore(replaced, out)
         raise
     finally:
         env.close()
+    if replaced is not None:  # stopped before the new dataset's first episode: the earlier one stays
+        shutil.rmtree(out, ignore_errors=True)
+        _restore(replaced, out)
+        result.episodes, result.kept_previous = _episodes_in(out), True
     return result
+
+
+def _set_aside(out: Path) -> Path:
+    """Move the dataset an ``--overwrite`` replaces to a hidden sibling (checked first: :func:`check_out`), kept
+    until the new dataset has its first episode, so a collection that fails or stops before that loses nothing."""
+    check_out(out, True, False)
+    aside = out.with_name(f".{out.name}.replaced-{os.getpid()}")
+    shutil.rmtree(aside, ignore_errors=True)
+    out.rename(aside)
+    return aside
+
+
+def _restore(aside: Path | None, out: Path) -> None:
+    """Put a set-aside dataset back at ``out`` (which the failed collection has cleared)."""
+    if aside is not None:
+        aside.rename(out)
+
+
+def _episodes_in(root: Path) -> int:
+    from barrierflow.training.lerobot_data import read_json_file
+
+    return int(read_json_file(root / "meta" / "info.json", "dataset info").get("total_episodes", 0))
 
 
 def _frame(step: dict[str, Any], task: str, environment_state: bool) -> dict[str, Any]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import threading
 
 import numpy as np
 import pytest
@@ -134,6 +135,33 @@ def test_a_new_dataset_that_fails_before_its_first_episode_is_removed(tmp_path, 
         with pytest.raises(ValueError, match="rollout refused"):
             collect(recipe, out, episodes=1)
     assert not (tmp_path / "new").exists() and list(made.iterdir()) == []
+
+
+def test_an_overwrite_keeps_the_earlier_dataset_until_its_first_episode(tmp_path, monkeypatch) -> None:
+    """Bug caught: ``--overwrite`` deleted the earlier dataset before the first new episode, so a collection that
+    failed or was stopped there left nothing."""
+    from barrierflow.sim import collect as collect_mod
+
+    recipe = load_recipe("so101_pick_place", [*SMALL, "env.cameras=[]"])
+    out = tmp_path / "ds"
+    collect(recipe, out, episodes=1)
+    before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    real = collect_mod.run_episode_interruptible
+
+    def broken_rollout(*args, **kwargs):
+        raise ValueError("rollout refused")
+
+    monkeypatch.setattr(collect_mod, "run_episode_interruptible", broken_rollout)
+    with pytest.raises(ValueError, match="rollout refused"):
+        collect(recipe, out, episodes=2, overwrite=True)
+    stop = threading.Event()
+    stop.set()  # stopped before the first episode
+    monkeypatch.setattr(collect_mod, "run_episode_interruptible", real)
+    result = collect(recipe, out, episodes=2, overwrite=True, stop=stop)
+    assert result.kept_previous and result.episodes == 1
+    assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    assert collect(recipe, out, episodes=2, overwrite=True).new_episodes == 2  # a finished overwrite replaces it
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]  # nothing set aside is left behind
 
 
 def test_no_progress_is_quiet_and_a_complete_dataset_has_nothing_to_collect(tmp_path, capsys) -> None:
