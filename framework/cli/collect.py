@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -37,15 +38,21 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from barrierflow.config import load_recipe
-    from barrierflow.sim.collect import CollectResult, check_out, collect
+    from barrierflow.sim.collect import CollectResult, check_out, collect, episodes_in
 
     recipe = load_recipe(args.recipe, args.overrides)
-    check_out(Path(args.out).expanduser().resolve(), args.overwrite, args.resume)  # before the progress bar
+    out = Path(args.out).expanduser().resolve()
+    resuming = check_out(out, args.overwrite, args.resume)  # before the progress bar
     if recipe.env.task == "maze2d":
         from barrierflow.sim.maze_collect import collect_maze as collect
     total = args.episodes if args.episodes is not None else recipe.dataset.episodes
+    have = 0
+    if resuming:
+        with contextlib.suppress(ValueError):  # a torn info.json: collect's resume repairs it from its copies
+            have = episodes_in(out)
     with first_ctrl_c_stops() as stop, tqdm(
-        total=total, unit="ep", desc=recipe.name, file=sys.stderr, dynamic_ncols=True, disable=args.no_progress
+        total=total, initial=min(have, total), unit="ep", desc=recipe.name, file=sys.stderr, dynamic_ncols=True,
+        disable=args.no_progress or have >= total,  # a resumed dataset with enough episodes: nothing to show
     ) as bar:
 
         def on_episode(progress: CollectResult) -> None:

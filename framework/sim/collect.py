@@ -312,7 +312,7 @@ def collect(
     if replaced is not None:  # stopped before the new dataset's first episode: the earlier one stays
         shutil.rmtree(out, ignore_errors=True)
         _restore(replaced, out)
-        result.episodes, result.kept_previous = _episodes_in(out), True
+        result.episodes, result.kept_previous = episodes_in(out), True
     return result
 
 
@@ -332,7 +332,8 @@ def _restore(aside: Path | None, out: Path) -> None:
         aside.rename(out)
 
 
-def _episodes_in(root: Path) -> int:
+def episodes_in(root: Path) -> int:
+    """The episodes of the LeRobot dataset at ``root`` (its ``meta/info.json``)."""
     from barrierflow.training.lerobot_data import read_json_file
 
     return int(read_json_file(root / "meta" / "info.json", "dataset info").get("total_episodes", 0))
