@@ -119,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_streaming(spec, name, modes, seeds, args, out: Path, runner) -> dict[str, Any]:
-    from barrierflow.evaluation.results import ResultsWriter
+    from barrierflow.evaluation.results import ResultsWriter, clear_evaluation
     from barrierflow.evaluation.runner import evaluate, frames_path
 
     header = {
@@ -131,6 +131,8 @@ def _run_streaming(spec, name, modes, seeds, args, out: Path, runner) -> dict[st
         "batch": args.batch,
         "overrides": list(args.overrides),
     }
+    if args.overwrite:  # every check passed: the earlier evaluation goes, plots and videos included
+        clear_evaluation(out)
     writer = ResultsWriter(out, header, resume=args.resume)
     # an episode to film whose frames are gone (finished before --resume) runs again: same result
     frames = out / FRAMES

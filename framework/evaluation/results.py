@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +51,21 @@ def check_output(out_dir: Path, resume: bool, overwrite: bool) -> None:
             f"--out {str(out_dir)!r} holds an earlier evaluation ({', '.join(earlier)}): continue it with --resume, "
             "replace it with --overwrite, or choose another --out"
         )
+
+
+#: what an evaluation writes to its folder (``barrierflow eval``), all of it replaced by ``--overwrite``
+EVALUATION_FILES = ("results.json", "episodes.jsonl", "eval.png", "traces.png", "videos", ".frames")
+
+
+def clear_evaluation(out_dir: Path) -> None:
+    """Remove an earlier evaluation's files from ``out_dir`` (nothing else there), so that ``--overwrite`` leaves
+    no plot or video of it beside the new results."""
+    for name in EVALUATION_FILES:
+        path = Path(out_dir) / name
+        if path.is_dir():
+            shutil.rmtree(path)
+        elif path.exists():
+            path.unlink()
 
 
 class ResultsWriter:

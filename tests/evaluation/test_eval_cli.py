@@ -334,8 +334,12 @@ def test_an_earlier_evaluation_is_kept_unless_overwritten(tiny_run, tmp_path, ca
     assert "holds an earlier evaluation (results.json, episodes.jsonl): continue it with --resume" in (
         capsys.readouterr().err)
     assert (tmp_path / "out" / "episodes.jsonl").read_text() == before
+    (tmp_path / "out" / "videos").mkdir()
+    (tmp_path / "out" / "videos" / "seed_1000.mp4").write_bytes(b"an earlier evaluation's video")
+    (tmp_path / "out" / "notes.txt").write_text("the user's own")
     assert run_eval(tiny_run, tmp_path / "out", "--episodes", "2", "--modes", "none", "--overwrite") == 0
     assert len(read_episodes(tmp_path / "out" / "episodes.jsonl")) == 2
+    assert not (tmp_path / "out" / "videos").exists() and (tmp_path / "out" / "notes.txt").is_file()
     assert run_eval(tiny_run, tmp_path / "out", *args, "--overwrite", "--resume") == 2
     assert "--resume and --overwrite exclude each other" in capsys.readouterr().err
 
