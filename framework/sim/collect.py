@@ -149,17 +149,46 @@ def check_out(out: Path, overwrite: bool, resume: bool) -> bool:
     return False
 
 
-def prepare_out(out: Path, overwrite: bool, resume: bool) -> bool:
-    """:func:`check_out`, then clear ``out`` for a new dataset; returns True when an existing dataset is to be
-    resumed."""
+def prepare_out(out: Path, overwrite: bool, resume: bool) -> tuple[bool, Path | None]:
+    """:func:`check_out`, then make way for a new dataset; returns whether an existing dataset is to be resumed,
+    and the dataset an ``overwrite`` replaces, moved to a hidden sibling: kept until the new dataset has its first
+    episode (:func:`drop_replaced`), put back if it never gets one (:func:`restore_unreplaced`)."""
     out = Path(out)
     if check_out(out, overwrite, resume):
-        return True
+        return True, None
+    replaced = None
     if out.is_dir() and any(out.iterdir()):
-        shutil.rmtree(out)
+        replaced = out.with_name(f".{out.name}.replaced-{os.getpid()}")
+        shutil.rmtree(replaced, ignore_errors=True)
+        out.rename(replaced)
     elif out.is_dir():
         out.rmdir()  # LeRobotDataset.create wants to make the directory itself
-    return False
+    return False, replaced
+
+
+def drop_replaced(replaced: Path | None) -> None:
+    """The new dataset has an episode: the one it replaces (or None) goes."""
+    if replaced is not None:
+        shutil.rmtree(replaced, ignore_errors=True)
+
+
+def restore_unreplaced(out: Path, replaced: Path | None, result: CollectResult | None) -> None:
+    """A collection that ended before its first episode leaves the dataset it was to replace where it was."""
+    if replaced is None:
+        return
+    shutil.rmtree(out, ignore_errors=True)
+    replaced.rename(out)
+    if result is not None:
+        result.episodes, result.kept_previous = episodes_in(out), True
+
+
+def close_dataset(ds: Any, result: CollectResult, stop: threading.Event, t0: float) -> None:
+    """End a collection's dataset: drop a half-recorded episode, write the files' footers, time the run."""
+    result.interrupted = stop.is_set()
+    if ds.has_pending_frames():
+        ds.clear_episode_buffer()
+    ds.finalize()
+    result.seconds = time.perf_counter() - t0
 
 
 def run_episode(
@@ -222,8 +251,7 @@ def collect(
     if base.cameras:
         check_renderer(base.model)
     was_empty_dir = out.is_dir() and not any(out.iterdir())
-    replaced = _set_aside(out) if overwrite and not resume and out.is_dir() and not was_empty_dir else None
-    is_resume = prepare_out(out, overwrite, resume)
+    is_resume, replaced = prepare_out(out, overwrite, resume)
     dcfg = recipe.dataset
     repo_id = dcfg.repo_id or f"barrierflow/{recipe.name}"
     features = dataset_features(env, dcfg.environment_state, dcfg.use_videos)
@@ -282,9 +310,8 @@ def collect(
                 ds.finalize()  # parquet footers and episode metadata on disk: readable from here on
                 result.episodes += 1
                 commit.write_commit(out, next_seed, recipe.name, result.episodes)
-                if replaced is not None:  # the new dataset has an episode: the one it replaces goes
-                    shutil.rmtree(replaced, ignore_errors=True)
-                    replaced = None
+                drop_replaced(replaced)
+                replaced = None
                 result.new_episodes += 1
                 result.frames += summary["frames"]
                 result.violating += summary["h_min"] < 0
@@ -295,41 +322,17 @@ def collect(
                 if result.episodes < n_target and not stop.is_set():
                     ds = reopen()
         finally:
-            result.interrupted = stop.is_set()
-            if ds.has_pending_frames():
-                ds.clear_episode_buffer()
-            ds.finalize()
-            result.seconds = time.perf_counter() - t0
+            close_dataset(ds, result, stop, t0)
     except Exception:
         if not is_resume and (result is None or result.episodes == 0):  # a failed start leaves no half dataset
             shutil.rmtree(out, ignore_errors=True)
             if was_empty_dir:
                 out.mkdir()
-            _restore(replaced, out)
         raise
     finally:
         env.close()
-    if replaced is not None:  # stopped before the new dataset's first episode: the earlier one stays
-        shutil.rmtree(out, ignore_errors=True)
-        _restore(replaced, out)
-        result.episodes, result.kept_previous = episodes_in(out), True
+        restore_unreplaced(out, replaced, result)
     return result
-
-
-def _set_aside(out: Path) -> Path:
-    """Move the dataset an ``--overwrite`` replaces to a hidden sibling (checked first: :func:`check_out`), kept
-    until the new dataset has its first episode, so a collection that fails or stops before that loses nothing."""
-    check_out(out, True, False)
-    aside = out.with_name(f".{out.name}.replaced-{os.getpid()}")
-    shutil.rmtree(aside, ignore_errors=True)
-    out.rename(aside)
-    return aside
-
-
-def _restore(aside: Path | None, out: Path) -> None:
-    """Put a set-aside dataset back at ``out`` (which the failed collection has cleared)."""
-    if aside is not None:
-        aside.rename(out)
 
 
 def episodes_in(root: Path) -> int:

@@ -18,7 +18,7 @@ import numpy as np
 from lerobot.utils.constants import OBS_STATE
 
 from barrierflow.config.recipe import Recipe
-from barrierflow.sim.collect import CollectResult, prepare_out
+from barrierflow.sim.collect import CollectResult, close_dataset, drop_replaced, prepare_out, restore_unreplaced
 from barrierflow.sim.maze import MazeWorld, WaypointController, expert_episode
 from barrierflow.training.lerobot_data import hf_progress_bars_off
 
@@ -63,9 +63,14 @@ def collect_maze(
     if recipe.env.fps != fps:
         raise ValueError(f"env.fps={recipe.env.fps}: PointMaze_Large steps at {fps} Hz; set env.fps: {fps}")
     out = Path(out).expanduser().resolve()
-    prepare_out(out, overwrite, False)
+    _, replaced = prepare_out(out, overwrite, False)
     repo_id = recipe.dataset.repo_id or f"barrierflow/{recipe.name}"
-    ds = LeRobotDataset.create(repo_id, fps=fps, features=FEATURES, root=out, robot_type="point_mass", use_videos=False)
+    try:
+        ds = LeRobotDataset.create(repo_id, fps=fps, features=FEATURES, root=out, robot_type="point_mass",
+                                   use_videos=False)
+    except BaseException:
+        restore_unreplaced(out, replaced, None)
+        raise
     rng = np.random.default_rng(recipe.dataset.seed)
     controller = WaypointController()
     result = CollectResult(out, 0, 0, 0, 0, 0, 0, 0.0)
@@ -84,16 +89,15 @@ def collect_maze(
                     {OBS_STATE: state.astype(np.float32), "action": action.astype(np.float32), "task": TASK}
                 )
             ds.save_episode()
+            drop_replaced(replaced)
+            replaced = None
             result.episodes += 1
             result.new_episodes += 1
             result.frames += len(states)
             if on_episode is not None:
                 on_episode(result)
     finally:
-        result.interrupted = stop.is_set()
-        if ds.has_pending_frames():
-            ds.clear_episode_buffer()
-        ds.finalize()
-        result.seconds = time.perf_counter() - t0
+        close_dataset(ds, result, stop, t0)
         world.close()
+        restore_unreplaced(out, replaced, result)
     return result

@@ -115,3 +115,20 @@ def test_collect_writes_a_loadable_lerobot_dataset(tmp_path):
     np.testing.assert_allclose(np.diff(first[:, :2], axis=0), first[1:, 2:] * 0.01, atol=1e-5)
     with pytest.raises(ValueError, match=r"env\.fps"):
         collect_maze(load_recipe("maze2d", ["env.fps=30"]), tmp_path / "bad", episodes=1)
+
+
+def test_an_overwrite_stopped_before_its_first_episode_keeps_the_earlier_dataset(tmp_path):
+    import threading
+
+    from barrierflow.sim.maze_collect import collect_maze
+
+    recipe, out = load_recipe("maze2d"), tmp_path / "ds"
+    collect_maze(recipe, out, episodes=1)
+    before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    stop = threading.Event()
+    stop.set()
+    result = collect_maze(recipe, out, episodes=2, overwrite=True, stop=stop)
+    assert result.kept_previous and result.episodes == 1
+    assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    assert collect_maze(recipe, out, episodes=2, overwrite=True).new_episodes == 2
+    assert [p.name for p in tmp_path.iterdir()] == ["ds"]  # nothing set aside is left behind
