@@ -46,8 +46,9 @@ H_UNITS = {"sphere": "m²", "wall": "m"}
 
 
 def h_unit(barriers: list[SimBarrier]) -> str | None:
-    """The unit of the simulator's min h over ``barriers``: the kinds' common unit, None when they differ."""
-    units = {H_UNITS[b.kind] for b in barriers}
+    """The unit of the simulator's min h over ``barriers``: the kinds' common unit, None when they differ or one is
+    a plugin's (whose unit the simulator does not know)."""
+    units = {H_UNITS.get(b.kind) for b in barriers}
     return units.pop() if len(units) == 1 else None
 
 
@@ -88,10 +89,7 @@ def _plugin_h(where: str, spec: dict[str, Any]) -> Callable[[np.ndarray], float]
 
     from barrierflow.registry import build_plugin
 
-    try:
-        barrier = build_plugin({k: v for k, v in spec.items() if k != "name"})
-    except (KeyError, ValueError) as err:
-        raise ValueError(f"{where}.type={spec.get('type')!r}: {err}") from None
+    barrier = build_plugin({k: v for k, v in spec.items() if k != "name"}, where)
     if not callable(getattr(barrier, "h_task", None)):
         raise ValueError(f"{where}.type={spec.get('type')!r}: not a barrier on frame positions (it has no h_task)")
 

@@ -57,3 +57,5 @@ def test_h_unit_is_the_barriers_common_unit() -> None:
     sphere = SimBarrier("zone", "sphere", "tool", center=np.zeros(3), radius=0.1)
     wall = SimBarrier("wall", "wall", "tool", normal=np.array([1.0, 0.0, 0.0]), offset=0.2)
     assert h_unit([sphere]) == "m²" and h_unit([wall, wall]) == "m" and h_unit([sphere, wall]) is None
+    ring = SimBarrier("ring_0", "ring", "tool", task_h=lambda p: 0.0)  # a plugin's: its unit is unknown here
+    assert h_unit([ring]) is None and h_unit([wall, ring]) is None
