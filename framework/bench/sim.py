@@ -8,7 +8,6 @@ import time
 from typing import Any
 
 RECIPES = ("so101_pick_place", "qarm_table_cleanup")
-SCENE_CAMERAS = ("front", "wrist")  # every arm scene's cameras (barrierflow.sim.envs.base)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -91,7 +90,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         env.close()
 
         # a state-only recipe (env.cameras: []) renders nothing itself: time the scene's own cameras
-        cameras = tuple(recipe.env.cameras) or SCENE_CAMERAS
+        cameras = tuple(recipe.env.cameras) or tuple(base.model.camera(i).name for i in range(base.model.ncam))
         img_env = make_env(recipe, cameras=cameras)
         ib = img_env.unwrapped
         check_renderer(ib.model)

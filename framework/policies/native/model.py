@@ -183,8 +183,9 @@ class NativePolicy(nn.Module):
 def encode(encoder: nn.TransformerEncoder, src: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
     """``encoder(src, src_key_padding_mask=pad)``, bit for bit. At inference the module's own fast path calls one
     fused kernel per layer, after eligibility checks that walk every submodule for hooks on each call: at batch 1
-    on the arm recipes those checks took half of the encoder's time. Here the kernel is called directly whenever
-    that fast path would be taken; anything else (training, autograd, autocast, hooks, ...) runs the module."""
+    on the arm recipes those checks cost about a quarter of the unfiltered chunk. Here the kernel is called
+    directly whenever that fast path would be taken; anything else (training, autograd, autocast, hooks, ...) runs
+    the module."""
     if not _fused_eligible(encoder, src):
         return encoder(src, src_key_padding_mask=pad)
     mask = torch.zeros_like(pad, dtype=src.dtype).masked_fill_(pad, float("-inf"))  # as the module converts it
